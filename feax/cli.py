@@ -1,0 +1,174 @@
+"""The ``feax`` command: LightningCLI for fit/validate/test/predict, plain subcommands for the rest.
+
+Plain subcommands live one per module in `feax.commands` (``HELP``, ``add_arguments(parser)``,
+``run(args) -> int``) and are imported only when called, so ``feax --help`` stays fast.
+Entry-point plugins (and ``--plugins PATH`` / ``$FEAX_PLUGINS``) load before anything parses,
+so their classes resolve by short name in YAML.
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import importlib
+import importlib.util
+import os
+import sys
+from typing import Sequence
+
+LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
+# name -> module in feax.commands
+COMMANDS = {
+    "plugins": "plugins",
+    "generate": "generate",
+    "convert": "convert",
+    "reference": "reference",
+    "score": "score",
+    "feasibility": "feasibility",
+    "render": "render",
+    "compare": "compare",
+    "bench": "bench",
+    "cache-features": "cache_features",
+}
+# `feax validate PATH...` checks scene files; `feax validate --config ...` is Lightning's
+SCENE_VALIDATE_MODULE = "validate_scenes"
+
+
+class FeaxError(Exception):
+    """An error reported to the user as one line (no traceback unless --debug)."""
+
+
+def _available_commands() -> dict[str, str]:
+    return {n: m for n, m in COMMANDS.items() if importlib.util.find_spec(f"feax.commands.{m}") is not None}
+
+
+def _command_help(module: str) -> str:
+    try:
+        return getattr(importlib.import_module(f"feax.commands.{module}"), "HELP", "")
+    except Exception as exc:  # pragma: no cover - a broken command must not break --help
+        return f"(unavailable: {exc})"
+
+
+def _overview() -> str:
+    lines = [
+        "usage: feax [--plugins PATH] [--debug] COMMAND ...",
+        "",
+        "Feasibility-aware diffusion planning (FeaXDrive) on PyTorch Lightning.",
+        "",
+        "training (LightningCLI; see `feax fit --help`):",
+        "  fit          train a model (e.g. feax fit --config configs/il.yaml)",
+        "  validate     run validation; `feax validate PATH...` checks scene files instead",
+        "  test         evaluate a checkpoint (--ckpt_path)",
+        "  predict      run prediction",
+        "",
+        "tools:",
+    ]
+    for name, mod in _available_commands().items():
+        lines.append(f"  {name:<12} {_command_help(mod)}")
+    lines += [
+        "",
+        "global options:",
+        "  --plugins PATH  import a local plugin file or module first (repeatable; executes that code)",
+        "  --debug         show full tracebacks (also FEAX_DEBUG=1)",
+    ]
+    return "\n".join(lines)
+
+
+def _pop_global_options(argv: list[str]) -> tuple[list[str], list[str], bool]:
+    """Remove `--plugins X` / `--plugins=X` / `--debug` wherever they appear."""
+    plugins, rest, debug = [], [], False
+    it = iter(range(len(argv)))
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--debug":
+            debug = True
+        elif a == "--plugins":
+            if i + 1 >= len(argv):
+                raise FeaxError("--plugins needs a path or module name")
+            plugins.append(argv[i + 1])
+            i += 1
+        elif a.startswith("--plugins="):
+            plugins.append(a.split("=", 1)[1])
+        else:
+            rest.append(a)
+        i += 1
+    del it
+    return rest, plugins, debug
+
+
+def _run_plain(module: str, name: str, argv: list[str]) -> int:
+    mod = importlib.import_module(f"feax.commands.{module}")
+    parser = argparse.ArgumentParser(prog=f"feax {name}", description=getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", None))
+    mod.add_arguments(parser)
+    args = parser.parse_args(argv)
+    return int(mod.run(args) or 0)
+
+
+def _is_scene_validate(argv: list[str]) -> bool:
+    return len(argv) >= 2 and argv[0] == "validate" and not argv[1].startswith("-")
+
+
+def run_lightning(argv: Sequence[str]) -> object:
+    from feax.lightning_cli import FeaxCLI
+
+    return FeaxCLI(args=list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``feax`` console script; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = os.environ.get("FEAX_DEBUG", "") not in ("", "0")
+    try:
+        argv, plugin_paths, dbg = _pop_global_options(argv)
+        debug = debug or dbg
+        if debug:
+            os.environ["JSONARGPARSE_DEBUG"] = "1"
+        if not argv or argv[0] in ("-h", "--help"):
+            print(_overview())
+            return 0
+        if argv[0] in ("--version", "-V"):
+            from feax import __version__
+
+            print(f"feax {__version__}")
+            return 0
+        from feax.registry import load_plugins
+
+        load_plugins(plugin_paths)
+        cmd = argv[0]
+        if _is_scene_validate(argv):
+            return _run_plain(SCENE_VALIDATE_MODULE, "validate", argv[1:])
+        if cmd in LIGHTNING_COMMANDS:
+            run_lightning(argv)
+            return 0
+        available = _available_commands()
+        if cmd in available:
+            return _run_plain(available[cmd], cmd, argv[1:])
+        valid = list(LIGHTNING_COMMANDS) + list(available)
+        close = difflib.get_close_matches(cmd, valid, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise FeaxError(f"unknown command {cmd!r}{hint}; valid commands: {', '.join(valid)}")
+    except SystemExit as exc:  # argparse / jsonargparse already printed their message
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except KeyboardInterrupt:
+        print("feax: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"feax: error: {_one_line(exc)}", file=sys.stderr)
+        print("feax: (run with --debug for the full traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = str(exc).strip().replace("\n", " ")
+    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in ("SceneFormatError", "RegistryError"):
+        return msg
+    if isinstance(exc, FileNotFoundError) and not msg:
+        msg = f"file not found: {exc.filename}"
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

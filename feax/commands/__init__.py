@@ -1,0 +1,1 @@
+"""Plain (non-Lightning) subcommands of the feax CLI, one module each."""

@@ -1,0 +1,1 @@
+"""Scene data: the file format, datasets, rasters, generators and converters."""

@@ -1,0 +1,513 @@
+"""The scene exchange format v1 (`shared/specs/scene-format.md`): read, write, validate, collate.
+
+A scene file is an ``.npz`` holding one scene, or a shard of S scenes with a leading scene
+axis, padded ragged keys and ``num_*`` valid lengths. Every read is validated; every write is
+atomic (temporary file, then rename) and byte-deterministic (fixed zip timestamps), so the same
+scenes always give the same bytes.
+"""
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from feax.types import NUM_AGENT_STEPS, NUM_HISTORY, NUM_POSES, AgentType, PolygonType, SceneBatch
+
+FORMAT_VERSION = 1
+
+
+class SceneFormatError(ValueError):
+    """A scene file breaks the format. The message names file, token and key."""
+
+    def __init__(self, file: str | os.PathLike | None, token: str | None, key: str | None, problem: str) -> None:
+        self.file = None if file is None else str(file)
+        self.token = token
+        self.key = key
+        self.problem = problem
+        where = [f"file {self.file}" if self.file else None, f"token {token}" if token else None, f"key {key!r}" if key else None]
+        super().__init__(": ".join([", ".join(w for w in where if w), problem]) if any(where) else problem)
+
+
+# key -> (dtype, shape); letters are ragged sizes checked for consistency
+_SPEC: dict[str, tuple[str, tuple]] = {
+    "format_version": ("int64", ()),
+    "token": ("str", ()),
+    "log_name": ("str", ()),
+    "ego_history": ("float32", (NUM_HISTORY, 3)),
+    "ego_velocity": ("float32", (2,)),
+    "ego_acceleration": ("float32", (2,)),
+    "driving_command": ("float32", (4,)),
+    "expert_future": ("float32", (NUM_POSES, 3)),
+    "polygon_vertices": ("float32", ("V", 2)),
+    "polygon_offsets": ("int64", ("P+1",)),
+    "polygon_types": ("int8", ("P",)),
+    "polygon_ids": ("int64", ("P",)),
+    "route_lane_ids": ("int64", ("R",)),
+    "centerline": ("float32", ("L", 3)),
+    "agent_boxes": ("float32", (NUM_AGENT_STEPS, "N", 5)),
+    "agent_valid": ("bool", (NUM_AGENT_STEPS, "N")),
+    "agent_types": ("int8", ("N",)),
+    "agent_velocity": ("float32", ("N", 2)),
+    "agent_ids": ("int64", ("N",)),
+}
+_OPTIONAL: dict[str, tuple[str, tuple]] = {
+    "reference_trajectory": ("float32", (NUM_AGENT_STEPS, 3)),
+    "speed_limit": ("float32", ()),
+}
+REQUIRED_KEYS = tuple(_SPEC)
+OPTIONAL_KEYS = tuple(_OPTIONAL)
+# ragged key -> (shard count key, axis of the ragged dim in the single-scene array)
+_RAGGED = {
+    "polygon_vertices": ("num_vertices", 0),
+    "polygon_offsets": ("num_polygons", 0),  # valid length is num_polygons + 1
+    "polygon_types": ("num_polygons", 0),
+    "polygon_ids": ("num_polygons", 0),
+    "route_lane_ids": ("num_route_lanes", 0),
+    "centerline": ("num_centerline", 0),
+    "agent_boxes": ("num_agents", 1),
+    "agent_valid": ("num_agents", 1),
+    "agent_types": ("num_agents", 0),
+    "agent_velocity": ("num_agents", 0),
+    "agent_ids": ("num_agents", 0),
+}
+SHARD_COUNT_KEYS = ("num_vertices", "num_polygons", "num_route_lanes", "num_centerline", "num_agents")
+
+
+@dataclass
+class Scene:
+    """One planning sample at t0, every array in the t0 rear-axle frame (see scene-format.md).
+
+    Shapes: ego_history (4, 3); ego_velocity, ego_acceleration (2,); driving_command (4,);
+    expert_future (8, 3); polygon_vertices (V, 2); polygon_offsets (P + 1,); polygon_types,
+    polygon_ids (P,); route_lane_ids (R,); centerline (L, 3); agent_boxes (51, N, 5);
+    agent_valid (51, N); agent_types, agent_ids (N,); agent_velocity (N, 2);
+    reference_trajectory (51, 3) or None; speed_limit float (NaN when unknown).
+    """
+
+    token: str
+    ego_history: np.ndarray
+    ego_velocity: np.ndarray
+    ego_acceleration: np.ndarray
+    driving_command: np.ndarray
+    expert_future: np.ndarray
+    polygon_vertices: np.ndarray
+    polygon_offsets: np.ndarray
+    polygon_types: np.ndarray
+    polygon_ids: np.ndarray
+    route_lane_ids: np.ndarray
+    centerline: np.ndarray
+    agent_boxes: np.ndarray
+    agent_valid: np.ndarray
+    agent_types: np.ndarray
+    agent_velocity: np.ndarray
+    agent_ids: np.ndarray
+    log_name: str = ""
+    reference_trajectory: np.ndarray | None = None
+    speed_limit: float = float("nan")
+    format_version: int = FORMAT_VERSION
+
+    # ---------------------------------------------------------------------------- conversions
+    @property
+    def num_polygons(self) -> int:
+        return int(self.polygon_types.shape[0])
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.agent_types.shape[0])
+
+    def polygon(self, i: int) -> np.ndarray:
+        """(V_i, 2) vertices of polygon i."""
+        return self.polygon_vertices[self.polygon_offsets[i] : self.polygon_offsets[i + 1]]
+
+    def polygons(self, types: Iterable[int] | None = None) -> list[np.ndarray]:
+        """Vertex arrays of all polygons (of the given type codes)."""
+        keep = None if types is None else set(int(t) for t in types)
+        return [self.polygon(i) for i in range(self.num_polygons) if keep is None or int(self.polygon_types[i]) in keep]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The format's key -> array mapping, with the format's dtypes."""
+        out: dict[str, np.ndarray] = {}
+        for key, (dtype, _) in {**_SPEC, **_OPTIONAL}.items():
+            v = getattr(self, key)
+            if v is None:
+                continue
+            out[key] = np.asarray(v, dtype=np.str_ if dtype == "str" else dtype)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> "Scene":
+        """Validate a key -> array mapping and build a Scene (raises SceneFormatError)."""
+        validate_arrays(arrays, file)
+        kw = {}
+        for f in fields(cls):
+            if f.name not in arrays:
+                continue
+            v = arrays[f.name]
+            if f.name in ("token", "log_name"):
+                kw[f.name] = str(v)
+            elif f.name == "format_version":
+                kw[f.name] = int(v)
+            elif f.name == "speed_limit":
+                kw[f.name] = float(v)
+            else:
+                kw[f.name] = np.ascontiguousarray(v)
+        return cls(**kw)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+def _check_dtype(arr: np.ndarray, dtype: str) -> bool:
+    if dtype == "str":
+        return arr.dtype.kind == "U"
+    return arr.dtype == np.dtype(dtype)
+
+
+def validate_arrays(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> None:
+    """Check one scene's arrays against the format; raise SceneFormatError on the first problem."""
+    token = None
+    if "token" in arrays:
+        t = np.asarray(arrays["token"])
+        token = str(t) if t.shape == () else None
+
+    def fail(key: str | None, problem: str) -> None:
+        raise SceneFormatError(file, token, key, problem)
+
+    sizes: dict[str, int] = {}
+    for key, (dtype, shape) in list(_SPEC.items()) + list(_OPTIONAL.items()):
+        if key not in arrays:
+            if key in _SPEC:
+                fail(key, "missing required key")
+            continue
+        arr = np.asarray(arrays[key])
+        if not _check_dtype(arr, dtype):
+            fail(key, f"dtype {arr.dtype} but the format requires {dtype}")
+        if arr.ndim != len(shape):
+            fail(key, f"shape {arr.shape} but the format requires {len(shape)} dimensions {shape}")
+        for dim, want in zip(arr.shape, shape):
+            if isinstance(want, int):
+                if dim != want:
+                    fail(key, f"shape {arr.shape} but the format requires {shape}")
+            else:
+                letter, extra = (want[0], 1) if want.endswith("+1") else (want, 0)
+                got = dim - extra
+                if got < 0:
+                    fail(key, f"shape {arr.shape}: needs at least {extra} entries")
+                if letter in sizes and sizes[letter] != got:
+                    fail(key, f"shape {arr.shape} disagrees with the other keys' size {letter} = {sizes[letter]}")
+                sizes[letter] = got
+        if dtype == "float32" and key in _SPEC and not np.isfinite(arr).all():
+            fail(key, "non-finite value (NaN or inf) in a required float key")
+        if key == "reference_trajectory" and not np.isfinite(arr).all():
+            fail(key, "non-finite value (NaN or inf)")
+    if int(arrays["format_version"]) != FORMAT_VERSION:
+        fail("format_version", f"version {int(arrays['format_version'])} is not supported (expected {FORMAT_VERSION})")
+
+    offsets = np.asarray(arrays["polygon_offsets"])
+    num_v = np.asarray(arrays["polygon_vertices"]).shape[0]
+    if offsets.shape[0] < 1 or offsets[0] != 0:
+        fail("polygon_offsets", "must start at 0")
+    if np.any(np.diff(offsets) < 0):
+        fail("polygon_offsets", "offsets are not non-decreasing")
+    if offsets[-1] != num_v:
+        fail("polygon_offsets", f"last offset {int(offsets[-1])} does not equal the vertex count V = {num_v}")
+    counts = np.diff(offsets)
+    if np.any(counts < 3):
+        i = int(np.flatnonzero(counts < 3)[0])
+        fail("polygon_offsets", f"polygon {i} has {int(counts[i])} vertices (at least 3 required)")
+    ptypes = np.asarray(arrays["polygon_types"])
+    bad = (ptypes < 0) | (ptypes >= len(PolygonType.NAMES))
+    if bad.any():
+        fail("polygon_types", f"unknown polygon type code {int(ptypes[bad][0])} (valid: 0..{len(PolygonType.NAMES) - 1})")
+    atypes = np.asarray(arrays["agent_types"])
+    bad = (atypes < 0) | (atypes >= len(AgentType.NAMES))
+    if bad.any():
+        fail("agent_types", f"unknown agent type code {int(atypes[bad][0])} (valid: 0..{len(AgentType.NAMES) - 1})")
+    lane_ids = set(np.asarray(arrays["polygon_ids"])[np.isin(ptypes, PolygonType.LANES)].tolist())
+    for rid in np.asarray(arrays["route_lane_ids"]).tolist():
+        if rid not in lane_ids:
+            fail("route_lane_ids", f"route lane id {rid} names no LANE / LANE_CONNECTOR polygon")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise SceneFormatError(path, None, None, "no such file") from None
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise SceneFormatError(path, None, None, f"not a readable .npz file ({exc})") from None
+
+
+def is_shard(arrays: dict[str, np.ndarray]) -> bool:
+    return "num_vertices" in arrays
+
+
+def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> list[dict[str, np.ndarray]]:
+    """Cut a shard's padded arrays back into per-scene arrays (not yet validated)."""
+    for key in SHARD_COUNT_KEYS + ("token",):
+        if key not in arrays:
+            raise SceneFormatError(file, None, key, "missing key in shard")
+    tokens = np.asarray(arrays["token"])
+    num_scenes = tokens.shape[0] if tokens.ndim == 1 else -1
+    if num_scenes < 0:
+        raise SceneFormatError(file, None, "token", f"shard token array must be 1-D, got shape {tokens.shape}")
+    counts = {k: np.asarray(arrays[k]) for k in SHARD_COUNT_KEYS}
+    for k, c in counts.items():
+        if c.shape != (num_scenes,) or c.dtype.kind not in "iu":
+            raise SceneFormatError(file, None, k, f"must be an integer array of shape ({num_scenes},), got {c.dtype} {c.shape}")
+        if (c < 0).any():
+            raise SceneFormatError(file, None, k, "negative count")
+    scenes = []
+    for s in range(num_scenes):
+        one: dict[str, np.ndarray] = {}
+        tok = str(tokens[s])
+        for key, arr in arrays.items():
+            if key in SHARD_COUNT_KEYS:
+                continue
+            arr = np.asarray(arr)
+            if arr.ndim == 0 or arr.shape[0] != num_scenes:
+                raise SceneFormatError(file, tok, key, f"shard key must have a leading axis of {num_scenes} scenes, got shape {arr.shape}")
+            v = arr[s]
+            if key in _RAGGED:
+                ck, axis = _RAGGED[key]
+                n = int(counts[ck][s]) + (1 if key == "polygon_offsets" else 0)
+                if n > v.shape[axis]:
+                    raise SceneFormatError(file, tok, key, f"{ck} = {int(counts[ck][s])} exceeds the padded size {v.shape[axis]}")
+                v = v[:n] if axis == 0 else v[:, :n]
+            if key == "reference_trajectory" and np.isnan(v).all():
+                continue  # this scene has none
+            one[key] = v
+        scenes.append(one)
+    return scenes
+
+
+def read_scenes(path: str | os.PathLike) -> list[Scene]:
+    """Read and validate a scene file (single scene or shard). Raises SceneFormatError."""
+    path = Path(path)
+    arrays = _load_npz(path)
+    parts = split_shard(arrays, path) if is_shard(arrays) else [arrays]
+    scenes = [Scene.from_arrays(a, path) for a in parts]
+    seen: set[str] = set()
+    for sc in scenes:
+        if sc.token in seen:
+            raise SceneFormatError(path, sc.token, "token", "duplicate token in file")
+        seen.add(sc.token)
+    return scenes
+
+
+def scene_files(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Path]:
+    """Expand files and folders (recursively, sorted) into the list of ``.npz`` scene files."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out.extend(sorted(q for q in p.rglob("*.npz") if q.is_file()))
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(f"no such scene file or folder: {p}")
+    return out
+
+
+def iter_scenes(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> Iterator[Scene]:
+    for f in scene_files(paths):
+        yield from read_scenes(f)
+
+
+def load_scenes(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Scene]:
+    """All scenes under files/folders, in file order."""
+    return list(iter_scenes(paths))
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], compress: bool = True) -> Path:
+    """Atomically write an ``.npz`` whose bytes depend only on `arrays` (sorted keys, fixed dates)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as zf:
+                for key in sorted(arrays):
+                    buf = io.BytesIO()
+                    np.lib.format.write_array(buf, np.asarray(arrays[key]), allow_pickle=False)
+                    info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
+                    info.compress_type = zf.compression
+                    info.external_attr = 0o644 << 16
+                    zf.writestr(info, buf.getvalue(), compresslevel=6 if compress else None)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_scene(path: str | os.PathLike, scene: Scene) -> Path:
+    """Validate and atomically write one scene."""
+    arrays = scene.to_arrays()
+    validate_arrays(arrays, path)
+    return write_npz(path, arrays)
+
+
+def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
+    """Pad and stack scenes into the shard layout (leading scene axis + ``num_*`` counts)."""
+    if not scenes:
+        raise ValueError("a shard needs at least one scene")
+    per = [s.to_arrays() for s in scenes]
+    for s, a in zip(scenes, per):
+        validate_arrays(a, None)
+    out: dict[str, np.ndarray] = {}
+    has_ref = any(s.reference_trajectory is not None for s in scenes)
+    keys = [k for k in REQUIRED_KEYS] + ["speed_limit"] + (["reference_trajectory"] if has_ref else [])
+    for key in keys:
+        dtype, _ = {**_SPEC, **_OPTIONAL}[key]
+        vals = []
+        for a in per:
+            if key in a:
+                vals.append(a[key])
+            elif key == "reference_trajectory":
+                vals.append(np.full((NUM_AGENT_STEPS, 3), np.nan, np.float32))
+            else:  # speed_limit
+                vals.append(np.asarray(np.nan, np.float32))
+        if key in _RAGGED:
+            axis = _RAGGED[key][1]
+            n = max(v.shape[axis] for v in vals)
+            padded = []
+            for v in vals:
+                pad = [(0, 0)] * v.ndim
+                pad[axis] = (0, n - v.shape[axis])
+                padded.append(np.pad(v, pad))
+            vals = padded
+        if dtype == "str":
+            out[key] = np.asarray([str(v) for v in vals], dtype=np.str_)
+        else:
+            out[key] = np.stack(vals).astype(dtype, copy=False)
+    out["num_vertices"] = np.asarray([a["polygon_vertices"].shape[0] for a in per], np.int64)
+    out["num_polygons"] = np.asarray([a["polygon_types"].shape[0] for a in per], np.int64)
+    out["num_route_lanes"] = np.asarray([a["route_lane_ids"].shape[0] for a in per], np.int64)
+    out["num_centerline"] = np.asarray([a["centerline"].shape[0] for a in per], np.int64)
+    out["num_agents"] = np.asarray([a["agent_types"].shape[0] for a in per], np.int64)
+    return out
+
+
+def write_shard(path: str | os.PathLike, scenes: Sequence[Scene]) -> Path:
+    """Validate and atomically write many scenes into one shard file."""
+    return write_npz(path, stack_shard(scenes))
+
+
+# --------------------------------------------------------------------------------------------
+# Collate
+# --------------------------------------------------------------------------------------------
+def _pad_stack(arrs: Sequence[np.ndarray], axis: int, size: int | None = None, value: float = 0) -> np.ndarray:
+    n = max([a.shape[axis] for a in arrs] + [size or 0, 1])
+    out = []
+    for a in arrs:
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (0, n - a.shape[axis])
+        out.append(np.pad(a, pad, constant_values=value))
+    return np.stack(out)
+
+
+def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarray]] | None = None) -> SceneBatch:
+    """Pad scenes into one SceneBatch (see its docstring for shapes and padding rules).
+
+    Args:
+        scenes: B scenes.
+        extras: optional per-scene dicts of equally shaped arrays (e.g. rasters) to stack.
+    """
+    B = len(scenes)
+    P = max([s.num_polygons for s in scenes] + [1])
+    V = max([int(np.diff(s.polygon_offsets).max(initial=0)) for s in scenes] + [3])
+    polys = np.zeros((B, P, V, 2), np.float32)
+    nverts = np.zeros((B, P), np.int64)
+    ptypes = np.full((B, P), -1, np.int64)
+    pids = np.zeros((B, P), np.int64)
+    on_route = np.zeros((B, P), bool)
+    for b, s in enumerate(scenes):
+        route = set(s.route_lane_ids.tolist())
+        for i in range(s.num_polygons):
+            ring = s.polygon(i)
+            polys[b, i, : len(ring)] = ring
+            polys[b, i, len(ring) :] = ring[0]  # closing padding: zero-length edges
+            nverts[b, i] = len(ring)
+            t = int(s.polygon_types[i])
+            ptypes[b, i] = t
+            pids[b, i] = s.polygon_ids[i]
+            on_route[b, i] = t in PolygonType.LANES and int(s.polygon_ids[i]) in route
+    route_ids = _pad_stack([s.route_lane_ids for s in scenes], 0)
+    route_mask = _pad_stack([np.ones(len(s.route_lane_ids), bool) for s in scenes], 0)
+    # pad the centerline by repeating its last vertex so that projection code stays finite
+    L = max([len(s.centerline) for s in scenes] + [1])
+    center = np.zeros((B, L, 3), np.float32)
+    center_mask = np.zeros((B, L), bool)
+    for b, s in enumerate(scenes):
+        n = len(s.centerline)
+        if n:
+            center[b, :n] = s.centerline
+            center[b, n:] = s.centerline[-1]
+            center_mask[b, :n] = True
+    boxes = _pad_stack([s.agent_boxes for s in scenes], 1)
+    valid = _pad_stack([s.agent_valid for s in scenes], 1)
+    atypes = _pad_stack([s.agent_types.astype(np.int64) for s in scenes], 0, value=-1)
+    avel = _pad_stack([s.agent_velocity for s in scenes], 0)
+    aids = _pad_stack([s.agent_ids for s in scenes], 0)
+    amask = _pad_stack([np.ones(s.num_agents, bool) for s in scenes], 0)
+    ref = np.zeros((B, NUM_AGENT_STEPS, 3), np.float32)
+    has_ref = np.zeros(B, bool)
+    for b, s in enumerate(scenes):
+        if s.reference_trajectory is not None:
+            ref[b] = s.reference_trajectory
+            has_ref[b] = True
+    t = torch.from_numpy
+    extra_t: dict[str, torch.Tensor] = {}
+    if extras:
+        for key in extras[0]:
+            extra_t[key] = t(np.stack([np.asarray(e[key]) for e in extras]))
+    return SceneBatch(
+        tokens=[s.token for s in scenes],
+        ego_history=t(np.stack([s.ego_history for s in scenes]).astype(np.float32)),
+        ego_velocity=t(np.stack([s.ego_velocity for s in scenes]).astype(np.float32)),
+        ego_acceleration=t(np.stack([s.ego_acceleration for s in scenes]).astype(np.float32)),
+        driving_command=t(np.stack([s.driving_command for s in scenes]).astype(np.float32)),
+        expert_future=t(np.stack([s.expert_future for s in scenes]).astype(np.float32)),
+        polygons=t(polys),
+        polygon_num_vertices=t(nverts),
+        polygon_types=t(ptypes),
+        polygon_ids=t(pids),
+        polygon_on_route=t(on_route),
+        polygon_mask=t(ptypes >= 0),
+        route_lane_ids=t(route_ids.astype(np.int64)),
+        route_lane_mask=t(route_mask),
+        centerline=t(center),
+        centerline_mask=t(center_mask),
+        agent_boxes=t(boxes.astype(np.float32)),
+        agent_valid=t(valid),
+        agent_types=t(atypes),
+        agent_velocity=t(avel.astype(np.float32)),
+        agent_ids=t(aids.astype(np.int64)),
+        agent_mask=t(amask),
+        reference_trajectory=t(ref),
+        has_reference=t(has_ref),
+        speed_limit=t(np.asarray([s.speed_limit for s in scenes], np.float32)),
+        extras=extra_t,
+    )

@@ -1,0 +1,29 @@
+"""FeaxCLI: the LightningCLI behind ``feax fit|validate|test|predict``."""
+from __future__ import annotations
+
+from lightning.pytorch import LightningDataModule, LightningModule
+from lightning.pytorch.cli import LightningCLI
+
+import feax.components  # noqa: F401  (short class names of built-ins resolve)
+
+
+class FeaxCLI(LightningCLI):
+    """LightningCLI in subclass mode for models and datamodules (``class_path: ILModule``).
+
+    Modules configure their own optimisers (typed ``__init__`` parameters), so automatic
+    optimiser arguments are off.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("model_class", LightningModule)
+        kwargs.setdefault("datamodule_class", LightningDataModule)
+        kwargs.setdefault("subclass_mode_model", True)
+        kwargs.setdefault("subclass_mode_data", True)
+        kwargs.setdefault("save_config_kwargs", {"overwrite": True})
+        kwargs.setdefault("auto_configure_optimizers", False)
+        kwargs.setdefault("parser_kwargs", {"parser_mode": "omegaconf"} if _has_omegaconf() else {})
+        super().__init__(*args, **kwargs)
+
+
+def _has_omegaconf() -> bool:
+    return False
