@@ -111,7 +111,13 @@ def _is_scene_validate(argv: list[str]) -> bool:
 def run_lightning(argv: Sequence[str]) -> object:
     from feax.lightning_cli import FeaxCLI
 
-    return FeaxCLI(args=list(argv))
+    # LightningCLI warns when both sys.argv and args are given; args is the truth here
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else "feax"]
+    try:
+        return FeaxCLI(args=list(argv))
+    finally:
+        sys.argv = saved
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -156,12 +162,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:
         if debug:
             raise
-        print(f"feax: error: {_one_line(exc)}", file=sys.stderr)
-        print("feax: (run with --debug for the full traceback)", file=sys.stderr)
-        return 1
+        import argparse as _argparse
+
+        msg = _one_line(exc)
+        usage = isinstance(exc, _argparse.ArgumentError)
+        if usage and "unrecognized arguments" in msg and argv:
+            msg += f" (valid options: feax {argv[0]} --help)"
+        print(f"feax: error: {msg}", file=sys.stderr)
+        if not usage:
+            print("feax: (run with --debug for the full traceback)", file=sys.stderr)
+        return 2 if usage else 1
 
 
 def _one_line(exc: BaseException) -> str:
+    import argparse as _argparse
+    import re
+
+    if isinstance(exc, _argparse.ArgumentError):
+        text = str(exc).strip()
+        head = text.splitlines()[0].rstrip(":")
+        names = re.findall(r"Expected a dot import path string: (\S+)", text)
+        if names:
+            return (
+                f"{head}: unknown class {names[0]!r}: no imported feax component or plugin has that "
+                "name (check the spelling, load its plugin, or give the full import path)"
+            )
+        lines = [ln.strip(" -") for ln in text.splitlines()[1:] if ln.strip() and not ln.strip().startswith(("Subtypes", "Given value", "Errors"))]
+        return "; ".join([head] + lines)
     msg = str(exc).strip().replace("\n", " ")
     if isinstance(exc, (FeaxError,)) or type(exc).__name__ in ("SceneFormatError", "RegistryError"):
         return msg

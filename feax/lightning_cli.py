@@ -21,9 +21,6 @@ class FeaxCLI(LightningCLI):
         kwargs.setdefault("subclass_mode_data", True)
         kwargs.setdefault("save_config_kwargs", {"overwrite": True})
         kwargs.setdefault("auto_configure_optimizers", False)
-        kwargs.setdefault("parser_kwargs", {"parser_mode": "omegaconf"} if _has_omegaconf() else {})
+        # raise instead of printing the whole usage: `feax.cli.main` turns it into one line
+        kwargs.setdefault("parser_kwargs", {"exit_on_error": False})
         super().__init__(*args, **kwargs)
-
-
-def _has_omegaconf() -> bool:
-    return False
