@@ -12,7 +12,8 @@ from feax.types import SceneBatch
 class SceneEncoder(nn.Module, ABC):
     """Encodes a batch of scenes into tokens.
 
-    Subclasses set ``self.out_dim`` (token width C) in ``__init__``.
+    Subclasses set ``self.out_dim`` (token width C) in ``__init__``. Encoders whose token count
+    varies per scene override :meth:`token_mask`.
     """
 
     out_dim: int
@@ -20,6 +21,10 @@ class SceneEncoder(nn.Module, ABC):
     @abstractmethod
     def forward(self, batch: SceneBatch) -> Tensor:
         """Returns (B, S, C) scene tokens."""
+
+    def token_mask(self, batch: SceneBatch) -> Tensor | None:
+        """(B, S) bool, True for real tokens; None (the default) when every token is real."""
+        return None
 
 
 ENCODERS = new_registry("encoders", SceneEncoder)

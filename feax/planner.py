@@ -1,0 +1,402 @@
+"""DiffusionPlanner: encoders + denoiser + schedule + sampler + guidance + regularisers, and the one denoising loop.
+
+FeaXDrive's trajectory-centric planner (`shared/specs/feaxdrive.md` sections 1-3, 5): every step
+predicts x0_hat (directly, or derived from eps_hat), clamps it to [-1, 1], optionally guides it
+in metres on the last K steps, and hands it to the sampler, which re-derives eps from it. The
+same loop serves `sample` (evaluation), `rollout` (GRPO: the stored chain with per-step
+log-probs) and `chain_log_prob` (the log-probability of a given chain under the current weights).
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from feax.data.normalizer import NormalizationSource, TrajectoryNormalizer
+from feax.denoisers.base import Denoiser
+from feax.diffusion.parameterisation import Parameterisation, split_prediction
+from feax.diffusion.schedules import NoiseSchedule, ScheduleName
+from feax.encoders.base import SceneEncoder
+from feax.encoders.ego import EGO_DIM, ego_status_features
+from feax.guidance.base import GuidanceContext, GuidanceOperator
+from feax.regularisers.base import Regulariser
+from feax.samplers.base import Sampler
+from feax.samplers.ddim import DDIMSampler
+from feax.types import NUM_POSES, SceneBatch
+
+
+@dataclass
+class Rollout:
+    """A batch of sampled chains, stored for policy-gradient training.
+
+    Shapes use B scenes, G chains per scene, K = len(timesteps) reverse steps.
+
+    Attributes:
+        chain: (B, G, K + 1, H, 3) normalised states x_{t_0} = x_T, ..., x_{t_K} = the final sample.
+        x0_preds: (B, G, K, H, 3) the (clamped, possibly guided) x0 estimate each step used, normalised.
+        log_probs: (B, G, K) log pi(chain[k + 1] | chain[k], c) under the sampler's Gaussian, or
+            zeros for deterministic steps.
+        trajectories: (B, G, H, 3) the final sample in metres / radians (t0 rear-axle frame).
+        timesteps: the K timesteps t_0 > ... > t_{K-1} (the step k moves t_k to t_{k+1}, -1 = clean).
+        eta: DDIM stochasticity the chain was drawn with.
+    """
+
+    chain: Tensor
+    x0_preds: Tensor
+    log_probs: Tensor
+    trajectories: Tensor
+    timesteps: list[int]
+    eta: float
+
+
+class DiffusionPlanner(nn.Module):
+    """The trajectory diffusion planner.
+
+    Args:
+        denoiser: the network (x_t, t, tokens, ego) -> x0_hat or eps_hat.
+        encoders: scene encoders whose tokens are concatenated (each projected to the denoiser's
+            `token_dim` when widths differ). Empty: the denoiser sees no scene tokens.
+        sampler: reverse-step algorithm; default `DDIMSampler()` (deterministic).
+        guidance: operators whose weighted costs guide x0 during sampling (metres).
+        regularisers: training losses on the de-normalised, clamped x0_hat (metres, fp32).
+        parameterisation: "x0" (trajectory-centric, the paper's) or "eps" (noise-centric baseline).
+        schedule: noise schedule, "cosine" (paper) or "linear".
+        num_train_timesteps: T_train (paper 100).
+        inference_timesteps: the reverse steps, descending; the last step goes to the clean end
+            (paper: 80, 60, 40, 20, 0).
+        normalization: "navsim" (paper constants), "explicit" (ranges below) or "datamodule"
+            (train-split stats at fit start, then stored in the checkpoint).
+        x_range, y_range, heading_range: (low, high) for normalization "explicit".
+        clamp_x0: clamp x0_hat to [-1, 1] at every step and before regularisers (paper: yes).
+        guidance_steps: guidance acts on the last `guidance_steps` reverse steps (paper K = 3).
+        guidance_step_size: base step eta_0; step j of K uses eta_0 * j / K (paper 0.05).
+        guidance_heading_scale: scale of the sign-normalised heading gradient (paper 0.1).
+        guidance_iterations: descent iterations per guided step (paper 1).
+        ego_velocity_scale, ego_acceleration_scale, ego_position_scale: scales of the ego-status
+            features (m/s, m/s^2, m).
+    """
+
+    def __init__(
+        self,
+        denoiser: Denoiser,
+        encoders: list[SceneEncoder] | None = None,
+        sampler: Sampler | None = None,
+        guidance: list[GuidanceOperator] | None = None,
+        regularisers: list[Regulariser] | None = None,
+        parameterisation: Parameterisation = "x0",
+        schedule: ScheduleName = "cosine",
+        num_train_timesteps: int = 100,
+        inference_timesteps: list[int] = [80, 60, 40, 20, 0],  # noqa: B006 (jsonargparse shows literal defaults)
+        normalization: NormalizationSource = "navsim",
+        x_range: tuple[float, float] | None = None,
+        y_range: tuple[float, float] | None = None,
+        heading_range: tuple[float, float] | None = None,
+        clamp_x0: bool = True,
+        guidance_steps: int = 3,
+        guidance_step_size: float = 0.05,
+        guidance_heading_scale: float = 0.1,
+        guidance_iterations: int = 1,
+        ego_velocity_scale: float = 10.0,
+        ego_acceleration_scale: float = 3.0,
+        ego_position_scale: float = 20.0,
+    ) -> None:
+        super().__init__()
+        if parameterisation not in ("x0", "eps"):
+            raise ValueError(f"unknown parameterisation {parameterisation!r}; choose 'x0' or 'eps'")
+        ts = [int(t) for t in inference_timesteps]
+        if not ts or any(a <= b for a, b in zip(ts, ts[1:])) or ts[-1] < 0 or ts[0] >= num_train_timesteps:
+            raise ValueError(
+                f"inference_timesteps must be strictly descending within [0, {num_train_timesteps - 1}], got {inference_timesteps}"
+            )
+        if not 0 <= guidance_steps <= len(ts):
+            raise ValueError(f"guidance_steps must be in [0, {len(ts)}] (the number of inference steps), got {guidance_steps}")
+        if getattr(denoiser, "ego_dim", EGO_DIM) != EGO_DIM:
+            raise ValueError(f"the denoiser's ego_dim is {denoiser.ego_dim} but the planner's ego-status vector has {EGO_DIM} features")
+        self.denoiser = denoiser
+        self.encoders = nn.ModuleList(encoders or [])
+        token_dim = int(getattr(denoiser, "token_dim"))
+        self.token_projections = nn.ModuleList(
+            nn.Identity() if e.out_dim == token_dim else nn.Linear(e.out_dim, token_dim) for e in self.encoders
+        )
+        self.sampler = sampler if sampler is not None else DDIMSampler()
+        self.guidance = nn.ModuleList(guidance or [])
+        self.regularisers = nn.ModuleList(regularisers or [])
+        self.parameterisation = parameterisation
+        self.schedule = NoiseSchedule(schedule, num_train_timesteps)
+        self.inference_timesteps = ts
+        self.normalizer = TrajectoryNormalizer(normalization, x_range, y_range, heading_range)
+        self.clamp_x0 = clamp_x0
+        self.guidance_steps = guidance_steps
+        self.guidance_step_size = guidance_step_size
+        self.guidance_heading_scale = guidance_heading_scale
+        self.guidance_iterations = guidance_iterations
+        self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
+        self.horizon = NUM_POSES
+
+    # ------------------------------------------------------------------------------ conditioning
+    def ego_features(self, batch: SceneBatch) -> Tensor:
+        """(B, 20) ego-status vector (see `feax.encoders.ego.ego_status_features`)."""
+        return ego_status_features(batch, *self.ego_scales)
+
+    def encode(self, batch: SceneBatch) -> tuple[Tensor, Tensor | None]:
+        """Scene tokens of all encoders, concatenated.
+
+        Returns:
+            tokens (B, S, C) with C = the denoiser's token_dim, and mask (B, S) bool or None (all real).
+        """
+        B = batch.batch_size
+        dev = batch.device
+        token_dim = self.denoiser.token_dim
+        if len(self.encoders) == 0:
+            return torch.zeros(B, 1, token_dim, device=dev), torch.zeros(B, 1, dtype=torch.bool, device=dev)
+        toks, masks, any_mask = [], [], False
+        for enc, proj in zip(self.encoders, self.token_projections):
+            tk = proj(enc(batch))  # (B, S_i, C)
+            m = enc.token_mask(batch)
+            any_mask = any_mask or m is not None
+            toks.append(tk)
+            masks.append(m if m is not None else torch.ones(tk.shape[:2], dtype=torch.bool, device=tk.device))
+        return torch.cat(toks, 1), (torch.cat(masks, 1) if any_mask else None)
+
+    def predict(self, x_t: Tensor, t: Tensor, tokens: Tensor, ego: Tensor, mask: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """One network call and both derived estimates.
+
+        Args:
+            x_t: (N, H, 3) normalised states; t: (N,) timesteps; tokens (N, S, C); ego (N, E); mask (N, S).
+
+        Returns:
+            (output, x0_hat, eps_hat), each (N, H, 3); x0_hat is unclamped.
+        """
+        out = self.denoiser(x_t, t, tokens, ego, mask)
+        x0, eps = split_prediction(out.float(), x_t.float(), self.schedule.abar(t), self.parameterisation)
+        return out, x0, eps
+
+    # ------------------------------------------------------------------------------ training
+    def loss(self, batch: SceneBatch, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """Training loss on a batch of expert futures.
+
+        Draws t ~ U{0..T-1} and eps ~ N(0, I) per scene, and regresses x0 (or eps) in normalised
+        space; regularisers see the de-normalised, clamped x0_hat in metres, in fp32.
+
+        Returns:
+            {"loss": total, "loss/x0" or "loss/eps": the MSE, "loss/<RegulariserClass>": each
+            unweighted regulariser}.
+        """
+        x0 = self.normalizer.normalize(batch.expert_future.float())  # (B, H, 3)
+        B = x0.shape[0]
+        t = self.schedule.sample_timesteps(B, device=x0.device, generator=generator)
+        noise = torch.randn(x0.shape, device=x0.device, dtype=x0.dtype, generator=generator)
+        x_t = self.schedule.add_noise(x0, noise, t)
+        tokens, mask = self.encode(batch)
+        out, x0_hat, _ = self.predict(x_t, t, tokens, self.ego_features(batch), mask)
+        target = x0 if self.parameterisation == "x0" else noise
+        main = F.mse_loss(out.float(), target)
+        terms = {f"loss/{self.parameterisation}": main}
+        total = main
+        if len(self.regularisers):
+            with torch.autocast(device_type=x0.device.type, enabled=False):
+                x0_m = self.normalizer.denormalize(self._clamp(x0_hat.float()))
+                for reg in self.regularisers:
+                    value = reg(x0_m, batch)
+                    terms[f"loss/{type(reg).__name__}"] = value
+                    total = total + reg.weight * value
+        terms["loss"] = total
+        return terms
+
+    def _clamp(self, x: Tensor) -> Tensor:
+        return x.clamp(-1.0, 1.0) if self.clamp_x0 else x
+
+    # ------------------------------------------------------------------------------ sampling
+    def initial_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0) -> Tensor:
+        """x_T drawn per scene from a generator seeded by (seed, scene token).
+
+        The noise of a scene depends only on its token and `seed`, not on its batch or process, so
+        evaluation gives the same samples however the data is batched or sharded.
+
+        Returns:
+            (B, G, H, 3) standard normal noise on the batch's device.
+        """
+        out = []
+        for tok in batch.tokens:
+            g = torch.Generator().manual_seed((zlib.crc32(tok.encode()) * 1_000_003 + int(seed)) % (2**63))
+            out.append(torch.randn(num_samples, self.horizon, 3, generator=g))
+        return torch.stack(out).to(batch.device)
+
+    def _loop(
+        self,
+        batch: SceneBatch,
+        num_samples: int,
+        *,
+        noise: Tensor | None,
+        generator: torch.Generator | None,
+        eta: float | None,
+        guide: bool,
+        chain: Tensor | None = None,
+        record: bool = False,
+    ) -> dict[str, Tensor | None]:
+        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
+        B, G = batch.batch_size, num_samples
+        dev = batch.device
+        tokens, mask = self.encode(batch)
+        ego = self.ego_features(batch)
+        tokens = tokens.repeat_interleave(G, 0)  # (B*G, S, C)
+        mask = None if mask is None else mask.repeat_interleave(G, 0)
+        ego = ego.repeat_interleave(G, 0)
+        if chain is not None:
+            x = chain[:, :, 0].reshape(B * G, self.horizon, 3)
+        elif noise is not None:
+            if noise.shape != (B, G, self.horizon, 3):
+                raise ValueError(f"noise must have shape {(B, G, self.horizon, 3)}, got {tuple(noise.shape)}")
+            x = noise.reshape(B * G, self.horizon, 3).to(dev, torch.float32)
+        else:
+            x = torch.randn(B * G, self.horizon, 3, device=dev, generator=generator)
+        context = None
+        guided_from = len(self.inference_timesteps) - self.guidance_steps
+        if guide and len(self.guidance) and self.guidance_steps > 0:
+            context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G), num_steps=self.guidance_steps)
+        abar = self.schedule.alphas_cumprod
+        states, x0s, log_probs = [x], [], []
+        ts = self.inference_timesteps
+        for k, t in enumerate(ts):
+            t_prev = ts[k + 1] if k + 1 < len(ts) else -1
+            t_vec = torch.full((B * G,), t, device=dev, dtype=torch.long)
+            _, x0, _ = self.predict(x, t_vec, tokens, ego, mask)
+            x0 = self._clamp(x0)
+            if context is not None and k >= guided_from:
+                context.step = k - guided_from + 1
+                x0 = x0 + self.guidance_delta(x0, context)
+            prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
+            step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev)
+            x = step.prev
+            if record or chain is not None:
+                states.append(x)
+                x0s.append(x0)
+                log_probs.append(step.log_prob if step.log_prob is not None else torch.zeros(B * G, device=dev))
+        out: dict[str, Tensor | None] = {"final": x.reshape(B, G, self.horizon, 3)}
+        if record or chain is not None:
+            out["chain"] = torch.stack(states, 1).reshape(B, G, len(ts) + 1, self.horizon, 3)
+            out["x0_preds"] = torch.stack(x0s, 1).reshape(B, G, len(ts), self.horizon, 3)
+            out["log_probs"] = torch.stack(log_probs, 1).reshape(B, G, len(ts))
+        return out
+
+    def guidance_delta(self, x0: Tensor, context: GuidanceContext) -> Tensor:
+        """The FeaXDrive guidance update of a normalised x0 estimate (feaxdrive.md section 5).
+
+        The operators see x0 in metres (de-normalised); the gradient of their weighted cost is
+        taken w.r.t. the normalised x0, its xy part L2-normalised per sample over the whole
+        trajectory, its heading part sign-normalised and scaled by `guidance_heading_scale`, and
+        one descent step of size `guidance_step_size * j / K` is taken per iteration, clamping to
+        [-1, 1]. The returned delta is detached, so gradients through the loop (GRPO log-probs)
+        treat guidance as a fixed correction.
+
+        Args:
+            x0: (N, H, 3) clamped normalised estimate.
+            context: scenes, row -> scene index, per-call cache and the guided step j of K.
+
+        Returns:
+            (N, H, 3) delta to add to x0.
+        """
+        eta_j = self.guidance_step_size * context.step / context.num_steps
+        y = x0.detach().float()
+        with torch.enable_grad(), torch.autocast(device_type=y.device.type, enabled=False):
+            for _ in range(self.guidance_iterations):
+                y = y.detach().requires_grad_(True)
+                metres = self.normalizer.denormalize(y)
+                cost = sum(op.weight * op.cost(metres, context) for op in self.guidance)
+                (grad,) = torch.autograd.grad(cost.sum(), y, allow_unused=True)
+                if grad is None:
+                    break
+                g_xy = grad[..., :2]
+                g_xy = g_xy / g_xy.flatten(1).norm(dim=1).clamp(min=1e-12)[:, None, None]
+                g_h = torch.sign(grad[..., 2:]) * self.guidance_heading_scale
+                y = self._clamp(y - eta_j * torch.cat([g_xy, g_h], -1))
+        return (y.detach() - x0.detach()).to(x0.dtype)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        batch: SceneBatch,
+        num_samples: int = 1,
+        *,
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
+        eta: float | None = None,
+        guidance: bool = True,
+    ) -> Tensor:
+        """Plan trajectories.
+
+        Args:
+            batch: B scenes.
+            num_samples: G samples per scene.
+            generator: source of x_T (when `noise` is None) and of stochastic steps.
+            noise: (B, G, H, 3) explicit x_T (e.g. `initial_noise`).
+            eta: sampler stochasticity override (DDIM: 0 deterministic).
+            guidance: apply the guidance operators on the last `guidance_steps` steps.
+
+        Returns:
+            (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
+        """
+        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guidance)["final"]
+        return self.normalizer.denormalize(self._clamp(final))
+
+    @torch.no_grad()
+    def rollout(
+        self,
+        batch: SceneBatch,
+        num_samples: int,
+        eta: float = 1.0,
+        generator: torch.Generator | None = None,
+        *,
+        noise: Tensor | None = None,
+        guidance: bool = False,
+    ) -> Rollout:
+        """Sample G stochastic chains per scene and store everything GRPO needs (no gradients).
+
+        Args:
+            batch: B scenes.
+            num_samples: G chains per scene.
+            eta: DDIM stochasticity of the policy (paper 1.0).
+            generator: noise source (x_T and every step).
+            noise: optional (B, G, H, 3) x_T.
+            guidance: apply guidance inside the chain (off for the paper's GRPO).
+
+        Returns:
+            a `Rollout`; its `log_probs` equal `chain_log_prob(batch, rollout.chain, eta)` under
+            unchanged weights.
+        """
+        out = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guidance, record=True)
+        return Rollout(
+            chain=out["chain"],
+            x0_preds=out["x0_preds"],
+            log_probs=out["log_probs"],
+            trajectories=self.normalizer.denormalize(self._clamp(out["final"])),
+            timesteps=list(self.inference_timesteps),
+            eta=float(eta),
+        )
+
+    def chain_log_prob(self, batch: SceneBatch, chain: Tensor, eta: float = 1.0, *, guidance: bool = False) -> Tensor:
+        """Log-probability of every transition of stored chains under the current weights (with gradients).
+
+        Args:
+            batch: the B scenes the chains were drawn for.
+            chain: (B, G, K + 1, H, 3) normalised states, as in `Rollout.chain` (from this policy or
+                from a frozen teacher: the BC term).
+            eta: DDIM stochasticity of the policy the density is evaluated under.
+            guidance: re-apply guidance (as a fixed correction) as the sampling did.
+
+        Returns:
+            (B, G, K) per-step log pi(chain[:, :, k + 1] | chain[:, :, k], c); weight and sum over
+            k for the GRPO objective.
+        """
+        B, G = chain.shape[:2]
+        if chain.shape[2] != len(self.inference_timesteps) + 1:
+            raise ValueError(f"chain has {chain.shape[2]} states but the planner takes {len(self.inference_timesteps)} steps (needs K + 1)")
+        return self._loop(batch, G, noise=None, generator=None, eta=eta, guide=guidance, chain=chain)["log_probs"]
+
+    def fit_normalizer(self, stats: object) -> None:
+        """Take the datamodule's train-split ranges (normalization "datamodule"; others ignore it)."""
+        self.normalizer.fit_stats(stats)
