@@ -1,0 +1,67 @@
+"""Projection of points onto padded, batched polylines (shapely `LineString.project` semantics)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class PolylineProjection:
+    """Closest points of queries on a polyline.
+
+    Attributes:
+        arc_length: (B, M) distance along the polyline to the closest point, metres.
+        lateral: (B, M) signed distance to it, positive to the left of the direction of travel.
+        distance: (B, M) unsigned distance, metres.
+        tangent: (B, M) heading of the closest segment, radians.
+        segment: (B, M) int64 index of the closest segment.
+    """
+
+    arc_length: Tensor
+    lateral: Tensor
+    distance: Tensor
+    tangent: Tensor
+    segment: Tensor
+
+
+def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = None) -> PolylineProjection:
+    """Project points onto polylines; per segment the parameter is clamped to [0, 1] and the
+    segment of minimum distance wins, the first one on ties (as `LineString.project`).
+
+    Args:
+        points: (B, M, 2) query points.
+        polyline: (B, L, 2) vertices (L >= 2), padded at the end.
+        mask: (B, L) bool valid vertices; a segment is valid when both ends are.
+
+    Returns:
+        PolylineProjection of (B, M) tensors. Differentiable in `points` almost everywhere.
+    """
+    a, b = polyline[:, :-1], polyline[:, 1:]  # (B, L-1, 2)
+    seg = b - a
+    seg_len2 = (seg * seg).sum(-1)  # (B, L-1)
+    seg_len = seg_len2.clamp_min(0).sqrt()
+    rel = points[:, :, None, :] - a[:, None]  # (B, M, L-1, 2)
+    t = (rel * seg[:, None]).sum(-1) / seg_len2.clamp_min(1e-18)[:, None]
+    t = torch.where(seg_len2[:, None] > 0, t.clamp(0, 1), torch.zeros_like(t))
+    closest = a[:, None] + t[..., None] * seg[:, None]
+    d2 = ((points[:, :, None, :] - closest) ** 2).sum(-1)  # (B, M, L-1)
+    if mask is not None:
+        valid = mask[:, :-1] & mask[:, 1:]
+        d2 = torch.where(valid[:, None], d2, torch.full_like(d2, float("inf")))
+    idx = d2.argmin(-1)  # first index on ties
+    cum = torch.cat([torch.zeros_like(seg_len[:, :1]), seg_len.cumsum(-1)[:, :-1]], -1)  # (B, L-1)
+    g = idx.unsqueeze(-1)
+    t_sel = t.gather(-1, g).squeeze(-1)
+    arc = cum.gather(1, idx) + t_sel * seg_len.gather(1, idx)
+    seg_sel = seg.gather(1, idx.unsqueeze(-1).expand(*idx.shape, 2))  # (B, M, 2)
+    a_sel = a.gather(1, idx.unsqueeze(-1).expand(*idx.shape, 2))
+    rel_sel = points - a_sel
+    cross = seg_sel[..., 0] * rel_sel[..., 1] - seg_sel[..., 1] * rel_sel[..., 0]
+    d2_sel = d2.gather(-1, g).squeeze(-1)
+    # sqrt has an infinite derivative at 0 (a point on the line): keep gradients finite
+    dist = torch.where(d2_sel > 1e-18, d2_sel.clamp_min(1e-18).sqrt(), torch.zeros_like(d2_sel))
+    lateral = torch.sign(cross) * dist
+    tangent = torch.atan2(seg_sel[..., 1], seg_sel[..., 0])
+    return PolylineProjection(arc_length=arc, lateral=lateral, distance=dist, tangent=tangent, segment=idx)
