@@ -1,0 +1,208 @@
+"""Dataset manifests: what a generated dataset folder holds, and its integrity (sha256 per shard).
+
+A dataset folder looks like::
+
+    <root>/manifest.json            counts, seed, generator version, one entry per shard
+    <root>/stats.json               min/max of the train split's expert future (x, y, heading)
+    <root>/train/shard-00000.npz    shards of scenes (scene format v1, `feax.data.scene`)
+    <root>/val/...  <root>/test/...  <root>/test-hard/...
+
+The manifest is rewritten (atomically) after every finished shard, so an interrupted run knows
+which shards are done; a shard whose bytes do not match its recorded sha256 is reported with
+the file name on load.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+MANIFEST_NAME = "manifest.json"
+STATS_NAME = "stats.json"
+SPLITS = ("train", "val", "test", "test-hard")
+
+
+class DatasetIntegrityError(ValueError):
+    """A dataset folder is inconsistent with its manifest (missing shard, checksum mismatch)."""
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
+    """Write JSON (sorted keys, fixed indentation) atomically, so the bytes depend only on `obj`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+@dataclass
+class ShardEntry:
+    """One finished shard: path relative to the dataset root, scene count, sha256 of the bytes."""
+
+    file: str
+    count: int
+    sha256: str
+
+
+@dataclass
+class Manifest:
+    """Contents of ``manifest.json``.
+
+    Attributes:
+        generator: generator id (``feax.data.synthetic``).
+        generator_version: bumps whenever the same seed would give different scenes.
+        format_version: scene format version of the shards.
+        seed: the master seed.
+        shard_size: scenes per shard (the last shard of a split may hold fewer).
+        planned: split -> number of scenes asked for.
+        shards: split -> finished shards, in order.
+        config: the generator settings that shaped the data (recorded for provenance).
+        complete: True once every planned shard is written.
+    """
+
+    generator: str
+    generator_version: str
+    format_version: int
+    seed: int
+    shard_size: int
+    planned: dict[str, int]
+    shards: dict[str, list[ShardEntry]] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+    complete: bool = False
+
+    def counts(self) -> dict[str, int]:
+        """split -> number of scenes in its finished shards."""
+        return {s: sum(e.count for e in self.shards.get(s, [])) for s in self.planned}
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["counts"] = self.counts()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any], file: str | os.PathLike | None = None) -> "Manifest":
+        try:
+            shards = {s: [ShardEntry(**e) for e in lst] for s, lst in d.get("shards", {}).items()}
+            return cls(
+                generator=str(d["generator"]),
+                generator_version=str(d["generator_version"]),
+                format_version=int(d["format_version"]),
+                seed=int(d["seed"]),
+                shard_size=int(d["shard_size"]),
+                planned={str(k): int(v) for k, v in d["planned"].items()},
+                shards=shards,
+                config=dict(d.get("config", {})),
+                complete=bool(d.get("complete", False)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetIntegrityError(f"{file or MANIFEST_NAME}: malformed manifest ({exc!r})") from None
+
+    def write(self, root: str | os.PathLike) -> Path:
+        return write_json_atomic(Path(root) / MANIFEST_NAME, self.to_json())
+
+
+def read_manifest(root: str | os.PathLike) -> Manifest | None:
+    """The manifest of a dataset folder, or None when there is none."""
+    path = Path(root) / MANIFEST_NAME
+    if not path.exists():
+        return None
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DatasetIntegrityError(f"{path}: not valid JSON ({exc})") from None
+    return Manifest.from_json(d, path)
+
+
+def verify_shard(root: str | os.PathLike, entry: ShardEntry) -> Path:
+    """Check that a shard exists and its bytes match the manifest; return its path."""
+    path = Path(root) / entry.file
+    if not path.exists():
+        raise DatasetIntegrityError(f"{path}: shard listed in {Path(root) / MANIFEST_NAME} is missing")
+    got = sha256_file(path)
+    if got != entry.sha256:
+        raise DatasetIntegrityError(
+            f"{path}: checksum mismatch (sha256 {got[:16]}..., manifest says {entry.sha256[:16]}...): "
+            "the file is corrupted or was modified; delete it and rerun `feax generate` with the same "
+            "arguments to regenerate it"
+        )
+    return path
+
+
+def split_shard_files(root: str | os.PathLike, split: str, verify: bool = True) -> list[tuple[Path, int]]:
+    """(shard path, scene count) of a split, from the manifest (verified) or, without one, the folder.
+
+    Raises:
+        DatasetIntegrityError: a listed shard is missing or its checksum does not match.
+        FileNotFoundError: neither a manifest entry nor a folder exists for the split.
+    """
+    root = Path(root)
+    man = read_manifest(root)
+    if man is not None and split in man.planned:
+        out = []
+        for e in man.shards.get(split, []):
+            path = verify_shard(root, e) if verify else root / e.file
+            out.append((path, e.count))
+        return out
+    folder = root / split
+    if not folder.is_dir():
+        raise FileNotFoundError(f"dataset {root}: no split {split!r} (no manifest entry and no folder {folder})")
+    from feax.data.scene import read_scenes, scene_files
+
+    return [(f, len(read_scenes(f))) for f in scene_files(folder)]
+
+
+def read_stats(root: str | os.PathLike) -> dict[str, list[float]] | None:
+    path = Path(root) / STATS_NAME
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text(encoding="utf-8"))
+    return {k: [float(v[0]), float(v[1])] for k, v in d.items() if k in ("x", "y", "heading")}
+
+
+def compute_expert_stats(expert_futures) -> dict[str, list[float]]:
+    """Per-dimension min/max of expert futures (feaxdrive.md section 1 normalisation).
+
+    Args:
+        expert_futures: iterable of (8, 3) or (S, 8, 3) arrays (x, y in metres, heading in rad).
+
+    Returns:
+        ``{"x": [min, max], "y": [min, max], "heading": [min, max]}`` (plain floats).
+    """
+    import numpy as np
+
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    n = 0
+    for f in expert_futures:
+        a = np.asarray(f, np.float64).reshape(-1, 3)
+        if len(a):
+            lo = np.minimum(lo, a.min(0))
+            hi = np.maximum(hi, a.max(0))
+            n += 1
+    if n == 0:
+        raise ValueError("no expert futures to compute normalisation statistics from")
+    return {k: [float(lo[i]), float(hi[i])] for i, k in enumerate(("x", "y", "heading"))}
+
+
+def write_stats(root: str | os.PathLike, stats: dict[str, list[float]]) -> Path:
+    return write_json_atomic(Path(root) / STATS_NAME, stats)
