@@ -51,10 +51,14 @@ def test_progress_comfort_reward_prefers_progress_and_penalises_jerk(lanekeep):
     fast, slow = _straight(0.0, v=8.0), _straight(0.0, v=4.0)
     jerky = fast.clone()
     jerky[3:, 0] += torch.tensor([0.0, 3.0, 0.0, 3.0, 0.0], dtype=jerky.dtype)  # same end, speed oscillates
-    r = reward(torch.stack([fast, slow, jerky])[None].float(), _batch())
+    plans = torch.stack([fast, slow, jerky])[None].float()
+    progress_only = lanekeep.ProgressComfortReward(comfort_weight=0.0)(plans, _batch())
+    torch.testing.assert_close(progress_only, torch.tensor([[1.0, 0.5, 1.0]]))  # 32 m, 16 m, 32 m
+    r = reward(plans, _batch())
     assert r.shape == (1, 3)
-    assert r[0, 0].item() == pytest.approx(1.0, abs=1e-6)  # best progress, smooth
-    assert r[0, 1].item() == pytest.approx(0.5, abs=0.02)  # half the progress
+    assert r[0, 0].item() == pytest.approx(1.0, abs=1e-6)  # best progress, smooth at the t0 speed
+    # the slow plan drops from 8 to 4 m/s in 0.5 s: jerk 16 m/s^3 at one point
+    assert r[0, 1].item() == pytest.approx(0.5 - 0.5 * ((16 - 4.13) / 4.13) / 7, abs=1e-4)
     assert r[0, 2] < r[0, 0]
 
 
