@@ -1,0 +1,181 @@
+"""Raster windows, signed distance fields from masks, and differentiable bilinear grid sampling.
+
+The drivable-area SDF of FeaXDrive section 4.3 (`shared/specs/feaxdrive.md` section 5) is
+built in `feax.data.raster` from map polygons with these pieces; the guidance samples it with
+:func:`sample_grid`.
+
+Grid convention (every raster in feax): a window holds cell *centres* on an inclusive grid,
+x_min, x_min + r, ..., x_max along columns and y_min, ..., y_max along rows, so an array has
+shape (rows, cols) = (H, W) with row i at y = y_min + i r (rows grow to the ego's left) and
+column j at x = x_min + j r (columns grow forward). The paper window [-10, 80] x [-30, 30] at
+0.2 m is (301, 451).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+@dataclass
+class RasterWindow:
+    """A rectangular window in the t0 rear-axle frame, sampled at cell centres.
+
+    Args:
+        x_min, x_max: forward extent of the first / last column centre, metres.
+        y_min, y_max: lateral extent of the first / last row centre, metres (y is left).
+        resolution_m: cell size, metres; the spans must be whole multiples of it.
+    """
+
+    x_min: float = -10.0
+    x_max: float = 80.0
+    y_min: float = -30.0
+    y_max: float = 30.0
+    resolution_m: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not self.resolution_m > 0:
+            raise ValueError(f"RasterWindow.resolution_m must be positive, got {self.resolution_m}")
+        for lo, hi, name in ((self.x_min, self.x_max, "x"), (self.y_min, self.y_max, "y")):
+            if not hi > lo:
+                raise ValueError(f"RasterWindow: {name}_max ({hi}) must exceed {name}_min ({lo})")
+            cells = (hi - lo) / self.resolution_m
+            if abs(cells - round(cells)) > 1e-6 * max(1.0, cells):
+                raise ValueError(
+                    f"RasterWindow: the {name} span {hi - lo} m is not a whole number of {self.resolution_m} m cells"
+                )
+
+    @property
+    def width(self) -> int:
+        """Number of columns (along x)."""
+        return int(round((self.x_max - self.x_min) / self.resolution_m)) + 1
+
+    @property
+    def height(self) -> int:
+        """Number of rows (along y)."""
+        return int(round((self.y_max - self.y_min) / self.resolution_m)) + 1
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) = (rows, cols)."""
+        return self.height, self.width
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """(..., 2) metres -> (..., 2) continuous (col, row) pixel coordinates (cell centres are integers)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return np.stack([(xy[..., 0] - self.x_min) / self.resolution_m, (xy[..., 1] - self.y_min) / self.resolution_m], -1)
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(W,) x and (H,) y coordinates of the column / row centres, metres."""
+        xs = self.x_min + self.resolution_m * np.arange(self.width)
+        ys = self.y_min + self.resolution_m * np.arange(self.height)
+        return xs, ys
+
+
+def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0, boundary_px: float = 0.5) -> np.ndarray:
+    """Signed distance to the boundary of a binary region, positive inside (OpenCV).
+
+    Uses two exact Euclidean distance transforms (cv2.DIST_MASK_PRECISE): d_in (cells from an
+    inside centre to the nearest outside centre, 1 for the outermost inside cells) and d_out
+    (the reverse). The boundary is placed `boundary_px` cells outward from the outermost inside
+    centres: SDF = (d_in - 1 + boundary_px) r inside and (boundary_px - d_out) r outside.
+    0.5 suits a mask of "centre inside the region"; 0.0 suits a mask that also marks cells up
+    to half a cell outside the region, as `cv2.fillPoly` does. The window border is not a
+    boundary.
+
+    Args:
+        mask: (H, W) bool or {0, 1}: True inside the region.
+        resolution_m: cell size, metres.
+        clip_m: result clipped to [-clip_m, clip_m].
+        boundary_px: where the boundary lies beyond the outermost inside centres, in cells.
+
+    Returns:
+        (H, W) float32 signed distance, metres.
+    """
+    import cv2
+
+    inside = np.ascontiguousarray(mask, dtype=np.uint8)
+    if inside.ndim != 2:
+        raise ValueError(f"signed_distance expects a 2-D mask, got shape {inside.shape}")
+    if not inside.any():
+        return np.full(inside.shape, -clip_m, np.float32)
+    if inside.all():
+        return np.full(inside.shape, clip_m, np.float32)
+    d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # px to nearest outside centre
+    d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    sdf = np.where(inside > 0, d_in - 1.0 + boundary_px, boundary_px - d_out) * np.float32(resolution_m)
+    return np.clip(sdf, -clip_m, clip_m).astype(np.float32, copy=False)
+
+
+def sample_grid(values: Tensor, points: Tensor, window: RasterWindow, outside_value: float = -10.0) -> Tensor:
+    """Differentiable bilinear lookup of per-scene rasters at continuous points (`grid_sample`).
+
+    Points beyond the window blend, over one cell, to `outside_value` (FeaXDrive reads -10 m
+    outside the SDF window); the gradient with respect to `points` is the bilinear one.
+
+    Args:
+        values: (B, H, W) rasters on `window`'s grid.
+        points: (B, M, 2) query points (x, y), metres.
+        window: the rasters' window.
+        outside_value: value read outside the window.
+
+    Returns:
+        (B, M) sampled values, in the dtype of `values` promoted to fp32.
+    """
+    if values.ndim != 3 or points.ndim != 3 or points.shape[0] != values.shape[0] or points.shape[-1] != 2:
+        raise ValueError(f"sample_grid expects values (B, H, W) and points (B, M, 2), got {tuple(values.shape)} and {tuple(points.shape)}")
+    if tuple(values.shape[-2:]) != window.shape:
+        raise ValueError(f"raster shape {tuple(values.shape[-2:])} does not match the window's {window.shape}")
+    with torch.autocast(device_type=points.device.type, enabled=False):
+        v = values.float() - outside_value
+        p = points.float()
+        # align_corners=True: -1 / +1 are the first / last cell centres, as in RasterWindow
+        u = 2.0 * (p[..., 0] - window.x_min) / (window.x_max - window.x_min) - 1.0
+        w = 2.0 * (p[..., 1] - window.y_min) / (window.y_max - window.y_min) - 1.0
+        grid = torch.stack([u, w], -1).unsqueeze(2)  # (B, M, 1, 2)
+        out = F.grid_sample(v.unsqueeze(1), grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        return out[:, 0, :, 0] + outside_value
+
+
+def window_contains(points: Tensor, window: RasterWindow) -> Tensor:
+    """(..., 2) points -> (...) bool, inside the window's span of cell centres."""
+    x, y = points[..., 0], points[..., 1]
+    return (x >= window.x_min) & (x <= window.x_max) & (y >= window.y_min) & (y <= window.y_max)
+
+
+
+def sample_grid_per_item(values: Tensor, points: Tensor, index: Tensor, window: RasterWindow, outside_value: float = -10.0) -> Tensor:
+    """Bilinear lookup where item i reads raster `index[i]` (e.g. G samples per scene).
+
+    Points are grouped by raster (no copy of the rasters per item), so memory stays
+    O(B H W + N M) however many items share a raster.
+
+    Args:
+        values: (B, H, W) rasters on `window`'s grid.
+        points: (N, M, 2) query points, metres.
+        index: (N,) int64 raster of each item, in [0, B).
+        window: the rasters' window.
+        outside_value: value read outside the window.
+
+    Returns:
+        (N, M) sampled values, differentiable with respect to `points`.
+    """
+    B, N, M = values.shape[0], points.shape[0], points.shape[1]
+    index = index.to(device=points.device, dtype=torch.long)
+    if index.shape != (N,):
+        raise ValueError(f"index must have shape ({N},), got {tuple(index.shape)}")
+    if N == B and torch.equal(index, torch.arange(B, device=index.device)):
+        return sample_grid(values, points, window, outside_value)
+    order = torch.argsort(index, stable=True)
+    sorted_idx = index[order]
+    counts = torch.bincount(index, minlength=B)
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(N, device=index.device) - starts[sorted_idx]
+    G = int(counts.max())
+    padded = points.new_zeros(B, G, M, 2).index_put((sorted_idx, rank), points[order])
+    sampled = sample_grid(values, padded.view(B, G * M, 2), window, outside_value).view(B, G, M)
+    out = sampled[sorted_idx, rank]  # (N, M) in sorted order
+    return out[torch.argsort(order)]

@@ -1,0 +1,150 @@
+"""Collision guidance: a soft barrier on the signed distance between the ego box and the other
+objects' boxes at the planned times.
+
+Not in the paper: a second operator that shares the drivable-area barrier and the planner-side
+update (`feax.guidance.update.guide`), to show that operators sum. Object boxes come from the
+scene's logged futures (`agent_boxes` at 10 Hz), read at the planned pose times.
+"""
+from __future__ import annotations
+
+from typing import Literal, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from feax.geometry.boxes import box_corners
+from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
+from feax.types import AGENT_DT, PACIFICA, POSE_DT
+
+Trigger = Literal["always", "near", "overlap"]
+
+
+def _axes(heading: Tensor) -> Tensor:
+    """(...) -> (..., 2, 2): the box's forward and left unit axes."""
+    c, s = torch.cos(heading), torch.sin(heading)
+    return torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
+
+
+def _point_box_distance(points: Tensor, center: Tensor, heading: Tensor, half: Tensor) -> Tensor:
+    """Unsigned distance of points to a box (0 inside). points (..., K, 2); center (..., 2);
+    heading (...); half (..., 2) half length / width. Returns (..., K)."""
+    axes = _axes(heading)  # (..., 2, 2)
+    rel = points - center.unsqueeze(-2)
+    local = torch.einsum("...kd,...ad->...ka", rel, axes)  # (..., K, 2) along forward / left
+    q = torch.relu(local.abs() - half.unsqueeze(-2))
+    # sqrt(max(., tiny)): zero (not NaN) gradient for points inside the box
+    return torch.sqrt(torch.clamp((q * q).sum(-1), min=1e-12))
+
+
+def signed_box_distance(box_a: Tensor, box_b: Tensor) -> Tensor:
+    """Signed distance between oriented boxes: separation when apart, minus the penetration depth
+    (the minimum translation distance, by the separating-axis theorem) when they overlap.
+
+    For separated convex polygons the closest pair always involves a vertex, so the separation is
+    the smallest vertex-to-box distance either way; when they overlap, the largest (negative)
+    gap of the projections over the 4 box axes is the penetration depth.
+
+    Args:
+        box_a, box_b: (..., 5) boxes (x, y, heading, length, width) of their centres, metres;
+            broadcastable.
+
+    Returns:
+        (...) metres; differentiable almost everywhere, NaN-free gradients.
+    """
+    box_a, box_b = torch.broadcast_tensors(box_a, box_b)
+    ca, ha, sa = box_a[..., :2], box_a[..., 2], box_a[..., 3:5] / 2
+    cb, hb, sb = box_b[..., :2], box_b[..., 2], box_b[..., 3:5] / 2
+    pa = box_corners(ca, ha, box_a[..., 3], box_a[..., 4])  # (..., 4, 2)
+    pb = box_corners(cb, hb, box_b[..., 3], box_b[..., 4])
+    axes = torch.cat([_axes(ha), _axes(hb)], -2)  # (..., 4, 2)
+    proj_a = torch.einsum("...kd,...ad->...ak", pa, axes)  # (..., 4 axes, 4 corners)
+    proj_b = torch.einsum("...kd,...ad->...ak", pb, axes)
+    gap = torch.maximum(proj_b.amin(-1) - proj_a.amax(-1), proj_a.amin(-1) - proj_b.amax(-1))
+    sat = gap.amax(-1)  # > 0: separated along some axis
+    apart = torch.minimum(_point_box_distance(pa, cb, hb, sb).amin(-1), _point_box_distance(pb, ca, ha, sa).amin(-1))
+    return torch.where(sat > 0, apart, sat)
+
+
+@GUIDANCE.register
+class CollisionGuidance(GuidanceOperator):
+    """Pushes the ego box away from other objects' boxes at the planned times.
+
+    Cost per trajectory: mean over the H poses of the sum over objects of
+    softplus((margin_m - d) / temperature_m), with d the signed box distance between the ego
+    footprint and the object's box at that pose's time (objects absent at that time ignored).
+
+    Args:
+        weight: multiplier of the cost when operators are summed.
+        margin_m: desired clearance, metres.
+        temperature_m: softplus temperature, metres.
+        trigger: which samples are guided: "always"; "near" (some box closer than margin_m);
+            "overlap" (some box overlapping, d < 0).
+        agent_types: object type codes to avoid (default: all; see `feax.types.AgentType`).
+        pose_dt: seconds between planned poses (the first at pose_dt).
+        agent_dt: seconds between the objects' future boxes (the first at 0).
+    """
+
+    def __init__(
+        self,
+        weight: float = 1.0,
+        margin_m: float = 0.5,
+        temperature_m: float = 0.2,
+        trigger: Trigger = "near",
+        agent_types: Sequence[int] | None = None,
+        pose_dt: float = POSE_DT,
+        agent_dt: float = AGENT_DT,
+    ) -> None:
+        super().__init__(weight)
+        if trigger not in ("always", "near", "overlap"):
+            raise ValueError(f"CollisionGuidance.trigger must be 'always', 'near' or 'overlap', got {trigger!r}")
+        if not temperature_m > 0:
+            raise ValueError(f"CollisionGuidance.temperature_m must be positive, got {temperature_m}")
+        self.margin_m = float(margin_m)
+        self.temperature_m = float(temperature_m)
+        self.trigger = trigger
+        self.agent_types = None if agent_types is None else [int(t) for t in agent_types]
+        self.pose_dt = float(pose_dt)
+        self.agent_dt = float(agent_dt)
+
+    def distances(self, x0: Tensor, context: GuidanceContext) -> tuple[Tensor, Tensor]:
+        """Signed ego-object box distances at the planned times.
+
+        Args:
+            x0: (N, H, 3) poses, metres / radians.
+
+        Returns:
+            d (N, H, A) metres and valid (N, H, A) bool (object present and selected).
+        """
+        batch, idx = context.batch, context.scene_index.to(x0.device)
+        N, H = x0.shape[:2]
+        T = batch.agent_boxes.shape[1]
+        steps = torch.round(torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt / self.agent_dt).long().clamp(max=T - 1)
+        steps = steps.to(x0.device)
+        boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, H, A, 5)
+        valid = batch.agent_valid.index_select(1, steps).index_select(0, idx) & batch.agent_mask.index_select(0, idx)[:, None, :]
+        if self.agent_types is not None:
+            keep = torch.isin(batch.agent_types, torch.tensor(self.agent_types, device=batch.agent_types.device))
+            valid = valid & keep.index_select(0, idx)[:, None, :]
+        x0 = x0.float()
+        heading = x0[..., 2]
+        center = x0[..., :2] + PACIFICA.rear_axle_to_center * torch.stack([torch.cos(heading), torch.sin(heading)], -1)
+        ego = torch.cat([center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, H, 2)], -1)
+        d = signed_box_distance(ego.unsqueeze(2), boxes)  # (N, H, A)
+        return d, valid
+
+    def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
+        """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
+        d, valid = self.distances(x0, context)
+        if d.shape[-1] == 0:
+            return x0.new_zeros(x0.shape[0]) * x0.sum((1, 2))  # keeps the graph, zero gradient
+        barrier = F.softplus((self.margin_m - d) / self.temperature_m) * valid
+        energy = barrier.sum(-1).mean(-1)
+        low = torch.where(valid, d.detach(), torch.full_like(d, float("inf"))).flatten(1).amin(1)
+        if self.trigger == "always":
+            on = torch.ones_like(low, dtype=torch.bool)
+        elif self.trigger == "near":
+            on = low < self.margin_m
+        else:
+            on = low < 0.0
+        return torch.where(on, energy, torch.zeros_like(energy))

@@ -1,0 +1,72 @@
+"""Adaptive curvature regulariser: hinge-squared excess of |kappa| over the speed-adaptive bound.
+
+FeaXDrive section 4.2 (`shared/specs/feaxdrive.md` section 4, step 7): L_cur = mean_i
+relu(|kappa_i| - kappa_adp_i)^2, plus the official code's lateral-acceleration hinge
+mean_i relu(v_i^2 |kappa_i| - a_lat_max)^2, on the de-normalised clamped x0_hat, in fp32.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+from torch import Tensor
+
+from feax.geometry.curvature import A_LAT_MAX, BINOMIAL_5, EPS_V, KAPPA_GEO, curvature_loss, curvature_profile
+from feax.regularisers.base import REGULARISERS, Regulariser
+from feax.types import POSE_DT, SceneBatch
+
+
+@REGULARISERS.register
+class AdaptiveCurvatureRegulariser(Regulariser):
+    """Penalises curvature above min(kappa_geo, a_lat_max / (v^2 + eps_v)) (lambda_cur = 0.01).
+
+    Args:
+        weight: lambda_cur, the loss weight the planner applies.
+        kappa_geo: geometric curvature bound, 1/m (Pacifica: 1 / 6.0 m).
+        a_lat_max: lateral-acceleration limit, m/s^2.
+        eps_v: stabiliser of the dynamic bound, m^2/s^2.
+        lateral_acceleration_term: add mean relu(v^2 |kappa| - a_lat_max)^2 (the official code).
+        smoothing: smoothing kernel taps (default binomial [1, 4, 6, 4, 1]); null for none.
+        include_current_pose: prepend the t0 pose before estimating curvature.
+        dt: seconds between planned poses.
+    """
+
+    def __init__(
+        self,
+        weight: float = 0.01,
+        kappa_geo: float = KAPPA_GEO,
+        a_lat_max: float = A_LAT_MAX,
+        eps_v: float = EPS_V,
+        lateral_acceleration_term: bool = True,
+        smoothing: Sequence[float] | None = BINOMIAL_5,
+        include_current_pose: bool = False,
+        dt: float = POSE_DT,
+    ) -> None:
+        super().__init__(weight)
+        self.kappa_geo = float(kappa_geo)
+        self.a_lat_max = float(a_lat_max)
+        self.eps_v = float(eps_v)
+        self.lateral_acceleration_term = bool(lateral_acceleration_term)
+        self.smoothing = None if smoothing is None else tuple(float(k) for k in smoothing)
+        self.include_current_pose = bool(include_current_pose)
+        self.dt = float(dt)
+
+    def forward(self, x0: Tensor, batch: SceneBatch | None = None) -> Tensor:
+        """Unweighted L_cur averaged over the batch.
+
+        Args:
+            x0: (B, H, 3) (or (..., H, >=2)) predicted poses, metres / radians.
+            batch: unused (the bound depends on the trajectory's own speed).
+
+        Returns:
+            () fp32 scalar.
+        """
+        profile = curvature_profile(
+            x0,
+            dt=self.dt,
+            smoothing=self.smoothing,
+            include_current_pose=self.include_current_pose,
+            kappa_geo=self.kappa_geo,
+            a_lat_max=self.a_lat_max,
+            eps_v=self.eps_v,
+        )
+        return curvature_loss(profile, self.a_lat_max, self.lateral_acceleration_term).mean()
