@@ -1,4 +1,6 @@
 """rewards: see base.py for the interface; built-ins register on import."""
 from feax.rewards.base import Reward, REWARDS
+from feax.rewards.curvature import CurvatureFeasibilityReward
+from feax.rewards.drivable_area import DrivableAreaReward
 
-__all__ = ["Reward", "REWARDS"]
+__all__ = ["Reward", "REWARDS", "CurvatureFeasibilityReward", "DrivableAreaReward"]

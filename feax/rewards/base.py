@@ -12,6 +12,10 @@ from feax.types import SceneBatch
 class Reward(nn.Module, ABC):
     """Score of each sampled trajectory of each scene; higher is better.
 
+    A reward may record extra per-trajectory diagnostics of its last call (e.g. the PDMS
+    subscores) in ``self.diagnostics``, name -> (B, G) tensor; the GRPO module logs their means
+    (``reward/<ClassName>/<name>``) next to the reward's own mean and std, so reward hacking shows.
+
     Args:
         weight: multiplier in the summed reward.
     """
@@ -21,6 +25,7 @@ class Reward(nn.Module, ABC):
     def __init__(self, weight: float = 1.0) -> None:
         super().__init__()
         self.weight = float(weight)
+        self.diagnostics: dict[str, Tensor] = {}
 
     @abstractmethod
     def forward(self, trajectories: Tensor, batch: SceneBatch) -> Tensor:
