@@ -23,6 +23,7 @@ from feax.diffusion.schedules import NoiseSchedule, ScheduleName
 from feax.encoders.base import SceneEncoder
 from feax.encoders.ego import EGO_DIM, ego_status_features
 from feax.guidance.base import GuidanceContext, GuidanceOperator
+from feax.guidance.update import GuidanceSchedule, guide
 from feax.regularisers.base import Regulariser
 from feax.samplers.base import Sampler
 from feax.samplers.ddim import DDIMSampler
@@ -72,10 +73,8 @@ class DiffusionPlanner(nn.Module):
             (train-split stats at fit start, then stored in the checkpoint).
         x_range, y_range, heading_range: (low, high) for normalization "explicit".
         clamp_x0: clamp x0_hat to [-1, 1] at every step and before regularisers (paper: yes).
-        guidance_steps: guidance acts on the last `guidance_steps` reverse steps (paper K = 3).
-        guidance_step_size: base step eta_0; step j of K uses eta_0 * j / K (paper 0.05).
-        guidance_heading_scale: scale of the sign-normalised heading gradient (paper 0.1).
-        guidance_iterations: descent iterations per guided step (paper 1).
+        guidance_schedule: when and how far guidance moves x0 (`feax.guidance.update.GuidanceSchedule`;
+            default: the paper's last K = 3 of 5 steps, step 0.05 j / K, heading scale 0.1).
         ego_velocity_scale, ego_acceleration_scale, ego_position_scale: scales of the ego-status
             features (m/s, m/s^2, m).
     """
@@ -96,10 +95,7 @@ class DiffusionPlanner(nn.Module):
         y_range: tuple[float, float] | None = None,
         heading_range: tuple[float, float] | None = None,
         clamp_x0: bool = True,
-        guidance_steps: int = 3,
-        guidance_step_size: float = 0.05,
-        guidance_heading_scale: float = 0.1,
-        guidance_iterations: int = 1,
+        guidance_schedule: GuidanceSchedule | None = None,
         ego_velocity_scale: float = 10.0,
         ego_acceleration_scale: float = 3.0,
         ego_position_scale: float = 20.0,
@@ -112,8 +108,11 @@ class DiffusionPlanner(nn.Module):
             raise ValueError(
                 f"inference_timesteps must be strictly descending within [0, {num_train_timesteps - 1}], got {inference_timesteps}"
             )
-        if not 0 <= guidance_steps <= len(ts):
-            raise ValueError(f"guidance_steps must be in [0, {len(ts)}] (the number of inference steps), got {guidance_steps}")
+        guidance_schedule = GuidanceSchedule() if guidance_schedule is None else guidance_schedule
+        if guidance_schedule.num_guided_steps > len(ts):
+            raise ValueError(
+                f"guidance_schedule.num_guided_steps is {guidance_schedule.num_guided_steps} but there are only {len(ts)} inference steps"
+            )
         if getattr(denoiser, "ego_dim", EGO_DIM) != EGO_DIM:
             raise ValueError(f"the denoiser's ego_dim is {denoiser.ego_dim} but the planner's ego-status vector has {EGO_DIM} features")
         self.denoiser = denoiser
@@ -130,10 +129,7 @@ class DiffusionPlanner(nn.Module):
         self.inference_timesteps = ts
         self.normalizer = TrajectoryNormalizer(normalization, x_range, y_range, heading_range)
         self.clamp_x0 = clamp_x0
-        self.guidance_steps = guidance_steps
-        self.guidance_step_size = guidance_step_size
-        self.guidance_heading_scale = guidance_heading_scale
-        self.guidance_iterations = guidance_iterations
+        self.guidance_schedule = guidance_schedule
         self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
         self.horizon = NUM_POSES
 
@@ -255,9 +251,8 @@ class DiffusionPlanner(nn.Module):
         else:
             x = torch.randn(B * G, self.horizon, 3, device=dev, generator=generator)
         context = None
-        guided_from = len(self.inference_timesteps) - self.guidance_steps
-        if guide and len(self.guidance) and self.guidance_steps > 0:
-            context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G), num_steps=self.guidance_steps)
+        if guide and len(self.guidance) and self.guidance_schedule.num_guided_steps > 0:
+            context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G))
         abar = self.schedule.alphas_cumprod
         states, x0s, log_probs = [x], [], []
         ts = self.inference_timesteps
@@ -266,9 +261,9 @@ class DiffusionPlanner(nn.Module):
             t_vec = torch.full((B * G,), t, device=dev, dtype=torch.long)
             _, x0, _ = self.predict(x, t_vec, tokens, ego, mask)
             x0 = self._clamp(x0)
-            if context is not None and k >= guided_from:
-                context.step = k - guided_from + 1
-                x0 = x0 + self.guidance_delta(x0, context)
+            j = None if context is None else self.guidance_schedule.guided_index(k, len(ts))
+            if j is not None:
+                x0 = x0 + self.guidance_delta(x0, context, j)
             prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
             step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev)
             x = step.prev
@@ -283,38 +278,24 @@ class DiffusionPlanner(nn.Module):
             out["log_probs"] = torch.stack(log_probs, 1).reshape(B, G, len(ts))
         return out
 
-    def guidance_delta(self, x0: Tensor, context: GuidanceContext) -> Tensor:
-        """The FeaXDrive guidance update of a normalised x0 estimate (feaxdrive.md section 5).
+    def guidance_delta(self, x0: Tensor, context: GuidanceContext, step_j: int) -> Tensor:
+        """The FeaXDrive guidance correction of a normalised x0 estimate (feaxdrive.md section 5).
 
-        The operators see x0 in metres (de-normalised); the gradient of their weighted cost is
-        taken w.r.t. the normalised x0, its xy part L2-normalised per sample over the whole
-        trajectory, its heading part sign-normalised and scaled by `guidance_heading_scale`, and
-        one descent step of size `guidance_step_size * j / K` is taken per iteration, clamping to
-        [-1, 1]. The returned delta is detached, so gradients through the loop (GRPO log-probs)
-        treat guidance as a fixed correction.
+        The operators see x0 in metres (`feax.guidance.update.guide` de-normalises it through the
+        planner's normaliser and differentiates w.r.t. the normalised x0). The correction is
+        returned as a detached delta, so gradients through the loop (GRPO log-probs) treat
+        guidance as a fixed correction of the network's estimate.
 
         Args:
             x0: (N, H, 3) clamped normalised estimate.
-            context: scenes, row -> scene index, per-call cache and the guided step j of K.
+            context: scenes, row -> scene index and the per-call cache.
+            step_j: guided step j in 1..K.
 
         Returns:
             (N, H, 3) delta to add to x0.
         """
-        eta_j = self.guidance_step_size * context.step / context.num_steps
-        y = x0.detach().float()
-        with torch.enable_grad(), torch.autocast(device_type=y.device.type, enabled=False):
-            for _ in range(self.guidance_iterations):
-                y = y.detach().requires_grad_(True)
-                metres = self.normalizer.denormalize(y)
-                cost = sum(op.weight * op.cost(metres, context) for op in self.guidance)
-                (grad,) = torch.autograd.grad(cost.sum(), y, allow_unused=True)
-                if grad is None:
-                    break
-                g_xy = grad[..., :2]
-                g_xy = g_xy / g_xy.flatten(1).norm(dim=1).clamp(min=1e-12)[:, None, None]
-                g_h = torch.sign(grad[..., 2:]) * self.guidance_heading_scale
-                y = self._clamp(y - eta_j * torch.cat([g_xy, g_h], -1))
-        return (y.detach() - x0.detach()).to(x0.dtype)
+        guided = guide(x0, list(self.guidance), context, step_j, self.guidance_schedule, self.normalizer.denormalize)
+        return (guided - x0.detach()).to(x0.dtype)
 
     @torch.no_grad()
     def sample(
@@ -335,7 +316,7 @@ class DiffusionPlanner(nn.Module):
             generator: source of x_T (when `noise` is None) and of stochastic steps.
             noise: (B, G, H, 3) explicit x_T (e.g. `initial_noise`).
             eta: sampler stochasticity override (DDIM: 0 deterministic).
-            guidance: apply the guidance operators on the last `guidance_steps` steps.
+            guidance: apply the guidance operators on the steps `guidance_schedule` selects.
 
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.

@@ -1,0 +1,226 @@
+"""ILModule: imitation learning of the diffusion planner (FeaXDrive-IL), as a thin LightningModule.
+
+Training minimises `DiffusionPlanner.loss` (x0 / eps MSE + weighted regularisers, each term
+logged). Validation and test sample one trajectory per scene from per-token seeded noise (so
+results do not depend on batching or the number of processes) and update the PDMS and
+feasibility metrics, logged per subscore. AdamW + linear warmup + cosine decay, optional EMA.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from torch import Tensor, nn
+from torchmetrics import MeanMetric, Metric, MetricCollection
+
+from feax.planner import DiffusionPlanner
+from feax.types import SceneBatch
+
+
+class ILModule(pl.LightningModule):
+    """Imitation-learning stage of FeaXDrive.
+
+    Args:
+        planner: the diffusion planner (encoders, denoiser, sampler, guidance, regularisers).
+        lr: AdamW peak learning rate (paper 1e-4).
+        weight_decay: AdamW weight decay (paper 1e-4).
+        betas: AdamW betas (paper (0.9, 0.95)).
+        warmup_steps: linear warmup steps from 0 to `lr`.
+        min_lr_ratio: the cosine decays to `lr * min_lr_ratio` at the last training step.
+        ema_decay: when set, an exponential moving average of the planner's weights is kept and
+            used for validation, test and prediction (e.g. 0.999).
+        eval_num_samples: trajectories sampled per scene at evaluation; metrics score the first.
+        eval_seed: seed of the per-token evaluation noise.
+        eval_guidance: apply the planner's guidance operators at evaluation.
+        eval_eta: sampler stochasticity at evaluation (None: the sampler's own, DDIM 0).
+        log_metrics_every: log training losses every this many steps (Lightning's `log_every_n_steps` still applies).
+    """
+
+    def __init__(
+        self,
+        planner: DiffusionPlanner,
+        lr: float = 1e-4,
+        weight_decay: float = 1e-4,
+        betas: tuple[float, float] = (0.9, 0.95),
+        warmup_steps: int = 100,
+        min_lr_ratio: float = 0.0,
+        ema_decay: float | None = None,
+        eval_num_samples: int = 1,
+        eval_seed: int = 0,
+        eval_guidance: bool = True,
+        eval_eta: float | None = None,
+    ) -> None:
+        super().__init__()
+        # Under LightningCLI the hyperparameters are the parsed config (planner included, as
+        # class_path / init_args), so `ILModule.load_from_checkpoint` can rebuild the planner.
+        # Built in Python, the planner object itself is not pickled into hparams (its weights are
+        # in the state dict anyway).
+        self.save_hyperparameters(ignore=[] if _under_cli() else ["planner"], logger=False)
+        self.planner = planner
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.betas = tuple(betas)
+        self.warmup_steps = warmup_steps
+        self.min_lr_ratio = min_lr_ratio
+        self.ema_decay = ema_decay
+        self.ema_planner: DiffusionPlanner | None = None
+        if ema_decay is not None:
+            if not 0.0 < ema_decay < 1.0:
+                raise ValueError(f"ema_decay must be in (0, 1), got {ema_decay}")
+            self.ema_planner = copy.deepcopy(planner).requires_grad_(False)
+        self.eval_num_samples = eval_num_samples
+        self.eval_seed = eval_seed
+        self.eval_guidance = eval_guidance
+        self.eval_eta = eval_eta
+        self.val_metrics = self._make_metrics("val/")
+        self.test_metrics = self._make_metrics("test/")
+        self.val_loss = MeanMetric()
+
+    # ------------------------------------------------------------------------------ metrics
+    @staticmethod
+    def _make_metrics(prefix: str) -> MetricCollection:
+        """Evaluation metrics, each updated with (trajectories (B, H, 3) metres, batch)."""
+        metrics: dict[str, Any] = {"displacement": DisplacementError()}
+        return MetricCollection(metrics, prefix=prefix, compute_groups=False)
+
+    @property
+    def eval_planner(self) -> DiffusionPlanner:
+        """The planner evaluation uses: the EMA copy when enabled, else the trained one."""
+        return self.ema_planner if self.ema_planner is not None else self.planner
+
+    # ------------------------------------------------------------------------------ fit
+    def on_fit_start(self) -> None:
+        dm = getattr(self.trainer, "datamodule", None)
+        stats = getattr(dm, "stats", None)
+        for p in (self.planner, self.ema_planner):
+            if p is not None and p.normalizer.source == "datamodule" and not bool(p.normalizer.ready):
+                p.fit_normalizer(stats)
+
+    def training_step(self, batch: SceneBatch, batch_idx: int) -> Tensor:
+        terms = self.planner.loss(batch)
+        B = batch.batch_size
+        for name, value in terms.items():
+            self.log(f"train/{name}", value.detach(), batch_size=B, prog_bar=(name == "loss"), sync_dist=False)
+        return terms["loss"]
+
+    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        if self.ema_planner is None:
+            return
+        with torch.no_grad():
+            d = self.ema_decay
+            for pe, p in zip(self.ema_planner.parameters(), self.planner.parameters()):
+                pe.lerp_(p.detach(), 1.0 - d)
+            for be, b in zip(self.ema_planner.buffers(), self.planner.buffers()):
+                be.copy_(b)
+
+    def configure_optimizers(self) -> Any:
+        decay, no_decay = [], []
+        for name, p in self.planner.named_parameters():
+            if not p.requires_grad:
+                continue
+            # norms, biases and embeddings are not decayed (standard AdamW practice)
+            (no_decay if p.ndim < 2 or "embed" in name or "null_memory" in name else decay).append(p)
+        opt = torch.optim.AdamW(
+            [{"params": decay, "weight_decay": self.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+            lr=self.lr,
+            betas=self.betas,
+        )
+        total = max(1, int(self.trainer.estimated_stepping_batches)) if self.trainer is not None else 1
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_cosine(self.warmup_steps, total, self.min_lr_ratio))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    # ------------------------------------------------------------------------------ evaluation
+    def plan(self, batch: SceneBatch, num_samples: int | None = None) -> Tensor:
+        """(B, G, H, 3) evaluation samples in metres, from per-token seeded noise."""
+        planner = self.eval_planner
+        G = num_samples or self.eval_num_samples
+        noise = planner.initial_noise(batch, G, self.eval_seed)
+        return planner.sample(batch, G, noise=noise, eta=self.eval_eta, guidance=self.eval_guidance)
+
+    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection) -> Tensor:
+        traj = self.plan(batch)
+        metrics.update(traj[:, 0], batch)
+        return traj
+
+    def validation_step(self, batch: SceneBatch, batch_idx: int) -> None:
+        self._eval_step(batch, self.val_metrics)
+        self.val_loss.update(self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size)
+
+    def on_validation_epoch_end(self) -> None:
+        self.log_dict(self.val_metrics.compute(), sync_dist=False)
+        self.log("val/loss", self.val_loss.compute())
+        self.val_metrics.reset()
+        self.val_loss.reset()
+
+    def test_step(self, batch: SceneBatch, batch_idx: int) -> None:
+        self._eval_step(batch, self.test_metrics)
+
+    def on_test_epoch_end(self) -> None:
+        self.log_dict(self.test_metrics.compute(), sync_dist=False)
+        self.test_metrics.reset()
+
+    def predict_step(self, batch: SceneBatch, batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
+        return {"tokens": batch.tokens, "trajectories": self.plan(batch).cpu()}
+
+
+class DisplacementError(Metric):
+    """Average and final displacement error to the expert (m), and the mean heading error (rad).
+
+    compute() returns {"ade": ..., "fde": ..., "heading_error": ...}.
+    """
+
+    higher_is_better = False
+    full_state_update = False
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.add_state("ade_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("fde_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("heading_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
+        """trajectories: (B, H, 3) metres / radians."""
+        gt = batch.expert_future.to(trajectories)
+        d = (trajectories[..., :2] - gt[..., :2]).norm(dim=-1)  # (B, H)
+        dh = torch.remainder(trajectories[..., 2] - gt[..., 2] + math.pi, 2 * math.pi) - math.pi
+        self.ade_sum += d.mean(-1).double().sum()
+        self.fde_sum += d[:, -1].double().sum()
+        self.heading_sum += dh.abs().mean(-1).double().sum()
+        self.count += d.shape[0]
+
+    def compute(self) -> dict[str, Tensor]:
+        n = self.count.clamp(min=1)
+        return {"ade": (self.ade_sum / n).float(), "fde": (self.fde_sum / n).float(), "heading_error": (self.heading_sum / n).float()}
+
+
+def _under_cli() -> bool:
+    try:
+        from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
+    except ImportError:  # pragma: no cover - a future Lightning without the context variable
+        return False
+    return _given_hyperparameters.get() is not None
+
+
+def _loss_generator(batch: SceneBatch, seed: int) -> torch.Generator:
+    """Generator for a reproducible validation loss (same t and noise every epoch for a batch)."""
+    import zlib
+
+    g = torch.Generator(device=batch.device)
+    g.manual_seed((zlib.crc32("|".join(batch.tokens).encode()) + seed) % (2**63))
+    return g
+
+
+def warmup_cosine(warmup_steps: int, total_steps: int, min_ratio: float = 0.0):
+    """LR multiplier: linear 0 -> 1 over `warmup_steps`, then cosine 1 -> `min_ratio` at `total_steps`."""
+
+    def f(step: int) -> float:
+        if warmup_steps > 0 and step < warmup_steps:
+            return (step + 1) / warmup_steps
+        progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
+        return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+    return f
