@@ -1,0 +1,461 @@
+"""The NAVSIM v1 PDM score, batched over (scenes, proposals): `PDMScorer` and `PDMResult`.
+
+`shared/specs/pdms.md` sections 1, 5-9 and 15. Each scene's PDM-Closed reference is simulated
+and scored next to its G proposals (K = G + 1 trajectories per scene, the reference first), and
+EP is normalised per (reference, proposal) pair, exactly as navsim scores the pair
+[reference, agent]. All scenes of a batch may differ in polygon, agent and centerline counts.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Mapping
+
+import torch
+from torch import Tensor
+
+from feax.geometry.boxes import boxes_overlap, segment_box_intersects
+from feax.geometry.polygons import points_in_polygons, project_to_polyline
+from feax.scoring.comfort import comfort_checks
+from feax.scoring.simulator import (
+    NUM_STATES,
+    StateIndex,
+    initial_states,
+    pdm_closed_reference_poses,
+    proposal_reference_poses,
+    simulate,
+)
+from feax.types import NUM_POSES, PACIFICA, AgentType, PolygonType, SceneBatch
+
+# --------------------------------------------------------------------------------------------
+# Constants (pdms.md)
+# --------------------------------------------------------------------------------------------
+V1_WEIGHTS = {"ep": 5.0, "ttc": 5.0, "comfort": 2.0, "ddc": 0.0}
+STOPPED_SPEED = 0.05  # m/s: stopped ego / stopped track (NC)
+TTC_MIN_SPEED = 0.005  # m/s: TTC skips hits below this ego speed
+TTC_OFFSETS = (0, 3, 6, 9)  # steps of 0.1 s
+BEHIND_ANGLE = math.radians(150.0)
+AHEAD_ANGLE = math.radians(30.0)
+PROGRESS_THRESHOLD = 5.0  # m
+DDC_HORIZON = 10  # steps (1.0 s)
+DDC_COMPLIANT, DDC_PARTIAL = 2.0, 6.0  # m
+EGO_HALF_LENGTH = PACIFICA.half_length
+EGO_HALF_WIDTH = PACIFICA.half_width
+REAR_AXLE_TO_CENTER = PACIFICA.rear_axle_to_center
+SUBSCORES = ("nc", "dac", "ddc", "ttc", "ep", "comfort")
+
+
+@dataclass
+class PDMResult:
+    """Scores of G proposals in each of B scenes (float tensors in the scorer's dtype).
+
+    Attributes:
+        nc, dac, ddc, ttc, ep, comfort, pdms: (B, G) subscores and the aggregate.
+        progress_m: (B, G) raw centerline progress of the box centre, metres (before NC/DAC
+            masking and normalisation).
+        states: (B, G, 41, 11) simulated states (`StateIndex` layout), t0 rear-axle frame.
+        failed: (B, G) bool: non-finite proposals scored 0 under ``nan_policy="fail"``.
+        multiple_lanes, non_drivable: (B, G, 41) bool ego-area flags.
+        at_fault_collision: (B, G) bool: an at-fault collision was counted (NC < 1).
+        reference: the same fields for the PDM-Closed reference, shaped (B, 1) / (B, 1, 41, 11).
+        weights: the weights used to aggregate.
+    """
+
+    nc: Tensor
+    dac: Tensor
+    ddc: Tensor
+    ttc: Tensor
+    ep: Tensor
+    comfort: Tensor
+    pdms: Tensor
+    progress_m: Tensor
+    states: Tensor
+    failed: Tensor
+    multiple_lanes: Tensor
+    non_drivable: Tensor
+    at_fault_collision: Tensor
+    reference: "PDMResult | None" = None
+    weights: dict[str, float] = field(default_factory=lambda: dict(V1_WEIGHTS))
+
+    def subscores(self) -> dict[str, Tensor]:
+        """name -> (B, G) tensor for nc, dac, ddc, ttc, ep, comfort, pdms, progress_m."""
+        return {k: getattr(self, k) for k in (*SUBSCORES, "pdms", "progress_m")}
+
+
+# --------------------------------------------------------------------------------------------
+# Aggregation (pdms.md 1.1 and 7.2)
+# --------------------------------------------------------------------------------------------
+def normalise_progress(raw: Tensor, multiplier: Tensor, raw_ref: Tensor, multiplier_ref: Tensor) -> Tensor:
+    """EP per (reference, proposal) pair.
+
+    Args:
+        raw: (..., G) raw progress, m; multiplier: (..., G) NC * DAC of the proposals.
+        raw_ref, multiplier_ref: (..., 1) the same for the reference.
+
+    Returns:
+        (..., G) EP in [0, 1]: masked / max(masked, masked_ref) when that max exceeds 5 m,
+        else 1 where the multiplier is non-zero and 0 where it is zero.
+    """
+    masked = raw * multiplier
+    best = torch.maximum(masked, raw_ref * multiplier_ref)
+    safe = torch.where(best > PROGRESS_THRESHOLD, best, torch.ones_like(best))
+    small = (multiplier != 0).to(raw.dtype)
+    return torch.where(best > PROGRESS_THRESHOLD, masked / safe, small)
+
+
+def aggregate(
+    nc: Tensor, dac: Tensor, ddc: Tensor, ttc: Tensor, ep: Tensor, comfort: Tensor, weights: Mapping[str, float] = V1_WEIGHTS
+) -> Tensor:
+    """The v1 aggregation: NC * DAC * (weighted mean of EP, TTC, C, DDC).
+
+    Args:
+        nc, dac, ddc, ttc, ep, comfort: (...) subscores; weights: keys ep, ttc, comfort, ddc.
+
+    Returns:
+        (...) PDMS.
+    """
+    w = {k: float(weights.get(k, 0.0)) for k in ("ep", "ttc", "comfort", "ddc")}
+    total = sum(w.values())
+    if total <= 0:
+        raise ValueError(f"PDM weights must have a positive sum, got {dict(weights)}")
+    weighted = w["ep"] * ep + w["ttc"] * ttc + w["comfort"] * comfort
+    if w["ddc"]:
+        weighted = weighted + w["ddc"] * ddc
+    return nc * dac * weighted / total
+
+
+# --------------------------------------------------------------------------------------------
+# Metrics on simulated states: (B, K, 41, 11) -> (B, K) subscores
+# --------------------------------------------------------------------------------------------
+def _rel_angle(ego_xy: Tensor, cos_h: Tensor, sin_h: Tensor, obj_xy: Tensor) -> Tensor:
+    """nuplan ``get_agent_relative_angle``: arccos of unit heading . unit displacement (NaN at 0)."""
+    dx = obj_xy[..., 0] - ego_xy[..., 0]
+    dy = obj_xy[..., 1] - ego_xy[..., 1]
+    norm_d = torch.hypot(dx, dy)
+    norm_h = torch.hypot(cos_h, sin_h)
+    return torch.arccos((cos_h / norm_h) * (dx / norm_d) + (sin_h / norm_h) * (dy / norm_d))
+
+
+def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
+    """Ego-area flags of pdms.md section 5 on every simulated state.
+
+    Args:
+        batch: B scenes (polygons in any dtype); states: (B, K, 41, 11).
+
+    Returns:
+        dict of (B, K, 41) bool: multiple_lanes, non_drivable, oncoming, in_intersection
+        (the rear axle strictly inside an INTERSECTION polygon).
+    """
+    B, K, T, _ = states.shape
+    dtype = states.dtype
+    x, y, th = states[..., 0], states[..., 1], states[..., 2]
+    c, s = torch.cos(th), torch.sin(th)
+    cx, cy = x + REAR_AXLE_TO_CENTER * c, y + REAR_AXLE_TO_CENTER * s
+    fx, fy = EGO_HALF_LENGTH * c, EGO_HALF_LENGTH * s
+    lx, ly = -EGO_HALF_WIDTH * s, EGO_HALF_WIDTH * c
+    # corners FL, RL, RR, FR, then centre, then rear axle: (B, K, T, 6, 2)
+    px = torch.stack([cx + fx + lx, cx - fx + lx, cx - fx - lx, cx + fx - lx, cx, x], -1)
+    py = torch.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly, cy, y], -1)
+    pts = torch.stack([px, py], -1).reshape(B, K * T * 6, 2)
+    inside = points_in_polygons(pts, batch.polygons.to(dtype), batch.polygon_mask).reshape(B, K, T, 6, -1)
+    types = batch.polygon_types[:, None, None, None, :]
+    lane = (types == PolygonType.LANE) | (types == PolygonType.LANE_CONNECTOR)
+    drivable = (types == PolygonType.ROADBLOCK) | (types == PolygonType.INTERSECTION) | (types == PolygonType.CARPARK_AREA)
+    corners = inside[..., :4, :]
+    lane_corner = corners & lane
+    n_lanes_touched = lane_corner.any(-2).sum(-1)
+    any_full_lane = lane_corner.all(-2).any(-1) if corners.shape[-1] else torch.zeros_like(n_lanes_touched, dtype=torch.bool)
+    multiple = (n_lanes_touched > 1) & ~any_full_lane
+    non_drivable = ~(corners & drivable).any(-1).all(-1)
+    on_route = batch.polygon_on_route[:, None, None, :]
+    oncoming = ~(inside[..., 4, :] & on_route).any(-1)
+    in_inter = (inside[..., 5, :] & (batch.polygon_types[:, None, None, :] == PolygonType.INTERSECTION)).any(-1)
+    return {"multiple_lanes": multiple, "non_drivable": non_drivable, "oncoming": oncoming, "in_intersection": in_inter}
+
+
+def _first_unignored(atfault: Tensor, notfault: Tensor, dim: int) -> Tensor:
+    """Events that count: at-fault with no earlier not-at-fault event of the same token.
+
+    Args:
+        atfault, notfault: (..., E, ..., N) bool along the ordered event axis `dim`.
+    """
+    earlier = torch.cumsum(notfault.to(torch.int32), dim) - notfault.to(torch.int32)
+    return atfault & (earlier == 0)
+
+
+def no_at_fault_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    """NC of pdms.md section 6.
+
+    Args:
+        batch: B scenes; states: (B, K, 41, 11); flags: from `ego_area_flags`.
+
+    Returns:
+        (B, K) NC in {0, 0.5, 1} and (B, K) bool "an at-fault collision counted".
+    """
+    B, K, T, _ = states.shape
+    dtype = states.dtype
+    boxes = batch.agent_boxes[:, :T].to(dtype)  # (B, T, N, 5)
+    N = boxes.shape[2]
+    if N == 0:
+        z = states.new_ones(B, K)
+        return z, torch.zeros(B, K, dtype=torch.bool, device=states.device)
+    valid = (batch.agent_valid[:, :T] & batch.agent_mask[:, None, :])[:, None, :, :]  # (B, 1, T, N)
+    x, y, th = states[..., 0, None], states[..., 1, None], states[..., 2, None]  # (B, K, T, 1)
+    c, s = torch.cos(th), torch.sin(th)
+    center = torch.stack([x + REAR_AXLE_TO_CENTER * c, y + REAR_AXLE_TO_CENTER * s], -1)
+    a_xy = boxes[:, None, :, :, :2]  # (B, 1, T, N, 2)
+    a_th = boxes[:, None, :, :, 2]
+    a_hl, a_hw = boxes[:, None, :, :, 3] / 2, boxes[:, None, :, :, 4] / 2
+    hit = boxes_overlap(center, th, EGO_HALF_LENGTH, EGO_HALF_WIDTH, a_xy, a_th, a_hl, a_hw) & valid
+    speed = torch.hypot(states[..., StateIndex.VELOCITY_X], states[..., StateIndex.VELOCITY_Y])[..., None]
+    stopped_ego = speed <= STOPPED_SPEED
+    types = batch.agent_types
+    is_agent = (types == AgentType.VEHICLE) | (types == AgentType.PEDESTRIAN) | (types == AgentType.BICYCLE)
+    first_speed = torch.hypot(batch.agent_velocity[..., 0].to(dtype), batch.agent_velocity[..., 1].to(dtype))
+    stopped_track = (~is_agent | (first_speed <= STOPPED_SPEED))[:, None, None, :]
+    angle = _rel_angle(torch.stack([x, y], -1), c, s, a_xy)
+    rear = angle > BEHIND_ANGLE
+    fl = center + torch.stack([EGO_HALF_LENGTH * c - EGO_HALF_WIDTH * s, EGO_HALF_LENGTH * s + EGO_HALF_WIDTH * c], -1)
+    fr = center + torch.stack([EGO_HALF_LENGTH * c + EGO_HALF_WIDTH * s, EGO_HALF_LENGTH * s - EGO_HALF_WIDTH * c], -1)
+    front = segment_box_intersects(fl, fr, a_xy, a_th, a_hl, a_hw)
+    lateral_fault = (flags["multiple_lanes"] | flags["non_drivable"])[..., None]
+    # classification order: stopped ego, stopped track, active rear, active front, lateral
+    active = ~stopped_ego & ~stopped_track
+    atfault = hit & ~stopped_ego & (stopped_track | (active & ~rear & (front | lateral_fault)))
+    notfault = hit & ~atfault
+    counted = _first_unignored(atfault, notfault, dim=2)  # (B, K, T, N)
+    value = torch.where(is_agent, 0.0, 0.5).to(dtype)[:, None, None, :]
+    nc = torch.where(counted, value, torch.ones_like(value)).amin(dim=(2, 3))
+    return nc, counted.any(3).any(2)
+
+
+def time_to_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor]) -> Tensor:
+    """TTC of pdms.md section 8: (B, K, 41, 11) -> (B, K) in {0, 1}."""
+    B, K, T, _ = states.shape
+    dtype = states.dtype
+    N = batch.agent_boxes.shape[2]
+    if N == 0:
+        return states.new_ones(B, K)
+    S = len(TTC_OFFSETS)
+    t_idx = torch.arange(T, device=states.device)[:, None] + torch.tensor(TTC_OFFSETS, device=states.device)[None, :]  # (T, S)
+    boxes = batch.agent_boxes.to(dtype)[:, t_idx]  # (B, T, S, N, 5)
+    valid = (batch.agent_valid[:, t_idx] & batch.agent_mask[:, None, None, :])[:, None]  # (B, 1, T, S, N)
+    x, y, th = states[..., 0], states[..., 1], states[..., 2]
+    c, s = torch.cos(th), torch.sin(th)
+    speed = torch.hypot(states[..., StateIndex.VELOCITY_X], states[..., StateIndex.VELOCITY_Y])
+    dt = torch.tensor([0.1 * o for o in TTC_OFFSETS], dtype=dtype, device=states.device)
+    shift = speed[..., None] * dt  # (B, K, T, S)
+    cx = (x + REAR_AXLE_TO_CENTER * c)[..., None] + shift * c[..., None]
+    cy = (y + REAR_AXLE_TO_CENTER * s)[..., None] + shift * s[..., None]
+    center = torch.stack([cx, cy], -1)[..., None, :]  # (B, K, T, S, 1, 2)
+    a_xy = boxes[:, None, ..., :2]  # (B, 1, T, S, N, 2)
+    hit = boxes_overlap(center, th[..., None, None], EGO_HALF_LENGTH, EGO_HALF_WIDTH, a_xy, boxes[:, None, ..., 2], boxes[:, None, ..., 3] / 2, boxes[:, None, ..., 4] / 2)
+    hit = hit & valid & (speed >= TTC_MIN_SPEED)[..., None, None]
+    rear_xy = torch.stack([x, y], -1)[..., None, None, :]
+    angle = _rel_angle(rear_xy, c[..., None, None], s[..., None, None], a_xy)
+    ahead = angle < AHEAD_ANGLE
+    behind = angle > BEHIND_ANGLE
+    area = (flags["multiple_lanes"] | flags["non_drivable"] | flags["in_intersection"])[..., None, None]
+    atfault = hit & (ahead | (area & ~behind))
+    notfault = hit & ~atfault
+    counted = _first_unignored(atfault.reshape(B, K, T * S, -1), notfault.reshape(B, K, T * S, -1), dim=2)
+    return torch.where(counted.any(-1).any(-1), 0.0, 1.0).to(dtype)
+
+
+def driving_direction_compliance(states: Tensor, oncoming: Tensor) -> Tensor:
+    """DDC of pdms.md 7.3 (weight 0 in v1): (B, K, 41, 11), (B, K, 41) bool -> (B, K)."""
+    th = states[..., 2]
+    cx = states[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th)
+    cy = states[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)
+    d = torch.hypot(cx[..., 1:] - cx[..., :-1], cy[..., 1:] - cy[..., :-1])
+    d = torch.cat([torch.zeros_like(d[..., :1]), d], -1)
+    d = torch.where(oncoming, d, torch.zeros_like(d))
+    csum = torch.cumsum(d, -1)
+    lagged = torch.cat([torch.zeros_like(csum[..., : DDC_HORIZON + 1]), csum[..., : -(DDC_HORIZON + 1)]], -1)
+    window = (csum - lagged).amax(-1)
+    one = torch.ones_like(window)
+    return torch.where(window < DDC_COMPLIANT, one, torch.where(window < DDC_PARTIAL, 0.5 * one, 0.0 * one))
+
+
+def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
+    """Centre progress along the centerline, max(0, proj(c_40) - proj(c_0)): (B, K, 41, 11) -> (B, K) m."""
+    B, K = states.shape[:2]
+    ends = states[:, :, [0, -1]]  # (B, K, 2, 11)
+    th = ends[..., 2]
+    c = torch.stack([ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1)
+    proj = project_to_polyline(c.reshape(B, K * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask)
+    proj = proj.reshape(B, K, 2)
+    return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
+
+
+def score_states(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
+    """Every per-trajectory metric on simulated states (no EP normalisation).
+
+    Args:
+        batch: B scenes; states: (B, K, 41, 11).
+
+    Returns:
+        dict of (B, K) tensors nc, dac, ddc, ttc, comfort, progress_m, at_fault_collision,
+        plus (B, K, 41) flags multiple_lanes, non_drivable.
+    """
+    flags = ego_area_flags(batch, states)
+    nc, at_fault = no_at_fault_collision(batch, states, flags)
+    one = torch.ones_like(nc)
+    return {
+        "nc": nc,
+        "dac": torch.where(flags["non_drivable"].any(-1), 0.0 * one, one),
+        "ddc": driving_direction_compliance(states, flags["oncoming"]),
+        "ttc": time_to_collision(batch, states, flags),
+        "comfort": comfort_checks(states).all(-1).to(states.dtype),
+        "progress_m": raw_progress(batch, states),
+        "at_fault_collision": at_fault,
+        "multiple_lanes": flags["multiple_lanes"],
+        "non_drivable": flags["non_drivable"],
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The scorer
+# --------------------------------------------------------------------------------------------
+class PDMScorer:
+    """Batched NAVSIM v1 PDM scorer.
+
+    Args:
+        dtype: "float64" (default, the reference precision) or "float32".
+        weights: weighted terms, keys ep, ttc, comfort, ddc (v1: 5, 5, 2, 0). The GRPO
+            training scorer uses e.g. {"ep": 10, "ttc": 5, "comfort": 10}.
+        nan_policy: "raise": a non-finite proposal raises ValueError naming the scene token;
+            "fail": it is scored 0 on every subscore and flagged in ``PDMResult.failed``.
+        device: where to compute (default: the batch's device).
+    """
+
+    def __init__(
+        self,
+        dtype: Literal["float64", "float32"] = "float64",
+        weights: Mapping[str, float] | None = None,
+        nan_policy: Literal["raise", "fail"] = "raise",
+        device: str | None = None,
+    ) -> None:
+        if dtype not in ("float64", "float32"):
+            raise ValueError(f"PDMScorer: dtype must be 'float64' or 'float32', got {dtype!r}")
+        if nan_policy not in ("raise", "fail"):
+            raise ValueError(f"PDMScorer: nan_policy must be 'raise' or 'fail', got {nan_policy!r}")
+        self.dtype = getattr(torch, dtype)
+        self.weights = dict(V1_WEIGHTS if weights is None else weights)
+        unknown = set(self.weights) - set(V1_WEIGHTS)
+        if unknown:
+            raise ValueError(f"PDMScorer: unknown weight keys {sorted(unknown)}; valid: {list(V1_WEIGHTS)}")
+        aggregate(*(torch.zeros(1),) * 6, weights=self.weights)  # validates the sum
+        self.nan_policy = nan_policy
+        self.device = None if device is None else torch.device(device)
+
+    # ---------------------------------------------------------------- inputs
+    def _check(self, batch: SceneBatch, trajectories: Tensor) -> Tensor:
+        if not isinstance(trajectories, Tensor):
+            trajectories = torch.as_tensor(trajectories)
+        B = len(batch)
+        if trajectories.ndim != 4 or trajectories.shape[0] != B or trajectories.shape[3] != 3 or trajectories.shape[2] < 1:
+            raise ValueError(
+                f"PDMScorer.score: trajectories must be (B={B}, G, H, 3) poses (x, y, heading) at 0.5 s steps, "
+                f"got shape {tuple(trajectories.shape)}"
+            )
+        if trajectories.shape[2] != NUM_POSES:
+            raise ValueError(f"PDMScorer.score: expected {NUM_POSES} poses per proposal (t = 0.5 .. 4.0 s), got {trajectories.shape[2]}")
+        return trajectories
+
+    def reference_poses(self, batch: SceneBatch) -> Tensor:
+        """(B, 51, 3) PDM-Closed poses: the scene's, or computed now where it has none."""
+        ref = batch.reference_trajectory
+        missing = ~batch.has_reference.bool()
+        if bool(missing.any()):
+            from feax.scoring.pdm_closed import pdm_closed_trajectory
+
+            idx = torch.nonzero(missing).flatten()
+            sub = batch.select(idx)
+            computed = pdm_closed_trajectory(sub).to(ref.dtype).to(ref.device)
+            ref = ref.clone()
+            ref[idx] = computed
+        return ref
+
+    # ---------------------------------------------------------------- simulation
+    def simulate(self, batch: SceneBatch, trajectories: Tensor, reference: Tensor | None = None) -> Tensor:
+        """Simulate the reference and the proposals.
+
+        Args:
+            batch: B scenes; trajectories: (B, G, 8, 3); reference: optional (B, 51, 3).
+
+        Returns:
+            (B, 1 + G, 41, 11) states, the PDM-Closed reference first.
+        """
+        dev = self.device or batch.device
+        B, G = trajectories.shape[:2]
+        ref = self.reference_poses(batch) if reference is None else reference
+        ref41 = pdm_closed_reference_poses(ref.to(dev, self.dtype))  # (B, 41, 3)
+        prop41 = proposal_reference_poses(trajectories.to(dev, self.dtype).reshape(B * G, NUM_POSES, 3)).reshape(B, G, NUM_STATES, 3)
+        poses = torch.cat([ref41[:, None], prop41], 1).reshape(B * (G + 1), NUM_STATES, 3)
+        s0 = initial_states(batch.ego_velocity.to(dev, self.dtype), batch.ego_acceleration.to(dev, self.dtype))
+        s0 = s0.repeat_interleave(G + 1, 0)
+        return simulate(s0, poses).reshape(B, G + 1, NUM_STATES, StateIndex.SIZE)
+
+    # ---------------------------------------------------------------- scoring
+    def score(self, batch: SceneBatch, trajectories: Tensor, extra_comfort: Tensor | None = None) -> PDMResult:
+        """Score G proposals per scene.
+
+        Args:
+            batch: B scenes.
+            trajectories: (B, G, 8, 3) poses (x, y, heading) at t = 0.5 .. 4.0 s in each
+                scene's t0 rear-axle frame, metres / radians.
+            extra_comfort: optional (B, G) bool ANDed into comfort before aggregation (e.g.
+                the GRPO training scorer's curvature check).
+
+        Returns:
+            PDMResult with (B, G) scores; ``result.reference`` holds the reference's.
+        """
+        trajectories = self._check(batch, trajectories)
+        dev = self.device or batch.device
+        B, G = trajectories.shape[:2]
+        finite = torch.isfinite(trajectories).flatten(2).all(-1)  # (B, G)
+        if not bool(finite.all()):
+            bad = torch.nonzero(~finite)
+            if self.nan_policy == "raise":
+                b, g = bad[0].tolist()
+                raise ValueError(
+                    f"PDMScorer.score: proposal {g} of scene token {batch.tokens[b]!r} has non-finite values "
+                    f"({len(bad)} such proposal(s) in the batch); use nan_policy='fail' to score them 0"
+                )
+            trajectories = torch.where(finite[..., None, None], trajectories, torch.zeros_like(trajectories))
+        sbatch = batch if dev == batch.device else batch.to(device=dev)
+        states = self.simulate(sbatch, trajectories)
+        m = score_states(sbatch, states)
+        ref = {k: v[:, :1] for k, v in m.items()}
+        prop = {k: v[:, 1:] for k, v in m.items()}
+        mult = prop["nc"] * prop["dac"]
+        ep = normalise_progress(prop["progress_m"], mult, ref["progress_m"], ref["nc"] * ref["dac"])
+        ep_ref = normalise_progress(ref["progress_m"], ref["nc"] * ref["dac"], ref["progress_m"], ref["nc"] * ref["dac"])
+        comfort = prop["comfort"]
+        if extra_comfort is not None:
+            if tuple(extra_comfort.shape) != (B, G):
+                raise ValueError(f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}")
+            comfort = comfort * extra_comfort.to(dev).to(comfort.dtype)
+        failed = ~finite.to(dev)
+        out = {k: prop[k] for k in ("nc", "dac", "ddc", "ttc")}
+        out["ep"] = ep
+        out["comfort"] = comfort
+        if bool(failed.any()):
+            for k in out:
+                out[k] = torch.where(failed, torch.zeros_like(out[k]), out[k])
+        pdms = aggregate(out["nc"], out["dac"], out["ddc"], out["ttc"], out["ep"], out["comfort"], self.weights)
+        reference = PDMResult(
+            nc=ref["nc"], dac=ref["dac"], ddc=ref["ddc"], ttc=ref["ttc"], ep=ep_ref, comfort=ref["comfort"],
+            pdms=aggregate(ref["nc"], ref["dac"], ref["ddc"], ref["ttc"], ep_ref, ref["comfort"], self.weights),
+            progress_m=ref["progress_m"], states=states[:, :1], failed=torch.zeros_like(failed[:, :1]),
+            multiple_lanes=ref["multiple_lanes"], non_drivable=ref["non_drivable"],
+            at_fault_collision=ref["at_fault_collision"], weights=dict(self.weights),
+        )
+        return PDMResult(
+            **out, pdms=pdms, progress_m=prop["progress_m"], states=states[:, 1:], failed=failed,
+            multiple_lanes=prop["multiple_lanes"], non_drivable=prop["non_drivable"],
+            at_fault_collision=prop["at_fault_collision"] & ~failed, reference=reference, weights=dict(self.weights),
+        )
+
+    __call__ = score
