@@ -2,5 +2,6 @@
 from feax.rewards.base import Reward, REWARDS
 from feax.rewards.curvature import CurvatureFeasibilityReward
 from feax.rewards.drivable_area import DrivableAreaReward
+from feax.rewards.pdms import PDMSReward
 
-__all__ = ["Reward", "REWARDS", "CurvatureFeasibilityReward", "DrivableAreaReward"]
+__all__ = ["Reward", "REWARDS", "CurvatureFeasibilityReward", "DrivableAreaReward", "PDMSReward"]
