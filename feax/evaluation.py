@@ -336,8 +336,8 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         "|" + "---|" * (len(MAIN_TABLE) + 2),
         "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE) + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
         "",
-        f"Drivable-area violations: {v["drivable_area_count"]} scene(s) (a footprint corner of the plan off the drivable area); "
-        f"curvature violations: {v["curvature_count"]} scene(s) (|kappa| above the adaptive bound at some plan point).",
+        f"Drivable-area violations: {v['drivable_area_count']} scene(s) (a footprint corner of the plan off the drivable area); "
+        f"curvature violations: {v['curvature_count']} scene(s) (|kappa| above the adaptive bound at some plan point).",
         "",
         "## Violations by t0 speed",
         "",
