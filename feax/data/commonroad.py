@@ -1,0 +1,576 @@
+"""CommonRoad XML scenarios -> scene files, with recorded vehicles as ego.
+
+The reader parses the CommonRoad XML format (2020a and the older 2018b layout of lanelets and
+obstacles) with the standard library. commonroad-io is not needed: its current release pins
+protobuf 3.20, which cannot coexist with feax's core dependencies (wandb needs protobuf >= 5),
+so the format is read directly here and checked against commonroad-io in the tests where it
+imports. Geometry needs shapely (`pip install "feax[commonroad]"`).
+
+Per scene (ego = a recorded vehicle, t0 = one of its time steps; dt = 0.1 s):
+
+- ego poses: the recorded box centre is taken as the Pacifica box centre, so the rear axle is
+  1.461 m behind it along the heading; history at t0 - 1.5 ... t0 (every 5th step), expert at
+  t0 + 0.5 ... t0 + 4.0 s; velocity (v, 0) in the body frame; acceleration (a, v * yaw rate),
+  from the file when recorded, else by central differences.
+- map: every lanelet whose polygon meets the +-`radius_m` square around the ego centre is a
+  LANE (a LANE_CONNECTOR when an intersection lists it as a successor), with its lanelet id;
+  their union, split into hole-free parts, is ROADBLOCK (ids above the largest lanelet id).
+- route: the lanelets holding the ego centre from t0 - 1.5 to t0 + 5 s, plus the centerline's
+  lanelets, plus their same-direction neighbours (NAVSIM's route covers whole roadblocks, so a
+  lane change to a parallel lane stays on route).
+- centerline: the t0 lanelet's centre line, extended backwards through predecessors and
+  forwards through successors (preferring lanelets the ego traverses), densified to 1 m.
+- agents: every other obstacle at t0 ... t0 + 5 s (51 steps); static obstacles at all steps.
+- driving command: OpenScene's rule on the centerline (20 m look-ahead, +-2 m).
+
+Scenes whose expert footprint leaves the drivable area are skipped with that reason, as are
+egos without the 6.5 s of recorded states a scene needs.
+"""
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from feax.data.convert_common import (
+    ConversionSkip,
+    PolygonSet,
+    densify_path,
+    driving_command_from_centerline,
+    ego_rear_axle_from_center,
+    expert_drivable_violations,
+    hole_free_parts,
+    path_headings,
+    polygon_ring,
+    poses_to_rel,
+    rotate,
+    scene_from_parts,
+    to_rel,
+    wrap_angle,
+)
+from feax.data.scene import Scene
+from feax.types import NUM_AGENT_STEPS, AgentType, PolygonType
+
+EXTRA_HINT = 'pip install "feax[commonroad]"'
+HISTORY_STEPS = 15  # 1.5 s at 10 Hz
+FUTURE_STEPS = 40  # 4.0 s expert
+AGENT_STEPS = NUM_AGENT_STEPS - 1  # 5.0 s of agents after t0
+VEHICLE_TYPES = {"car", "truck", "bus", "priorityVehicle", "taxi", "motorcycle"}
+# CommonRoad ObstacleType -> scene agent type; absent types (roadBoundary, building, train) are dropped
+AGENT_TYPE_OF = {
+    "car": AgentType.VEHICLE,
+    "truck": AgentType.VEHICLE,
+    "bus": AgentType.VEHICLE,
+    "priorityVehicle": AgentType.VEHICLE,
+    "taxi": AgentType.VEHICLE,
+    "motorcycle": AgentType.VEHICLE,
+    "parkedVehicle": AgentType.VEHICLE,
+    "bicycle": AgentType.BICYCLE,
+    "pedestrian": AgentType.PEDESTRIAN,
+    "constructionZone": AgentType.CZONE_SIGN,
+    "pillar": AgentType.GENERIC_OBJECT,
+    "median_strip": AgentType.GENERIC_OBJECT,
+    "unknown": AgentType.GENERIC_OBJECT,
+}
+
+
+class CommonRoadFormatError(ValueError):
+    """A CommonRoad file cannot be read. The message names the file and the element."""
+
+
+def _shapely():
+    try:
+        import shapely  # noqa: F401
+        from shapely.geometry import Point, Polygon
+        from shapely.ops import unary_union
+    except ImportError:
+        raise ImportError(f"the CommonRoad converter needs shapely: {EXTRA_HINT}") from None
+    return Point, Polygon, unary_union
+
+
+# --------------------------------------------------------------------------------------------
+# Reading the XML
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Lanelet:
+    """One lanelet: bounds (n, 2) float64 (equal vertex counts), graph links."""
+
+    id: int
+    left: np.ndarray
+    right: np.ndarray
+    predecessors: list[int] = field(default_factory=list)
+    successors: list[int] = field(default_factory=list)
+    adjacent_left: tuple[int, bool] | None = None  # (id, same direction)
+    adjacent_right: tuple[int, bool] | None = None
+
+    @property
+    def center(self) -> np.ndarray:
+        """(n, 2) centre vertices (mean of the bounds, as commonroad-io computes them)."""
+        return 0.5 * (self.left + self.right)
+
+    @property
+    def ring(self) -> np.ndarray:
+        """Open polygon ring: left bound forwards, right bound backwards."""
+        return np.concatenate([self.left, self.right[::-1]])
+
+
+@dataclass
+class Track:
+    """One obstacle's recorded states at integer time steps (sorted, unique)."""
+
+    id: int
+    type: str
+    length: float
+    width: float
+    steps: np.ndarray  # (T,) int64
+    xy: np.ndarray  # (T, 2) float64, box centre
+    heading: np.ndarray  # (T,)
+    speed: np.ndarray  # (T,), NaN when not recorded
+    accel: np.ndarray  # (T,), NaN when not recorded
+    static: bool = False
+
+    def index(self, step: int) -> int | None:
+        i = int(np.searchsorted(self.steps, step))
+        return i if i < len(self.steps) and self.steps[i] == step else None
+
+
+@dataclass
+class CommonRoadScenario:
+    benchmark_id: str
+    dt: float
+    lanelets: dict[int, Lanelet]
+    tracks: list[Track]
+    connector_ids: set[int]  # lanelets inside intersections
+    num_steps: int  # 1 + the largest recorded time step
+    path: str = ""
+
+
+def _num(elem: ET.Element | None, path: str, file: str, what: str) -> float:
+    """A CommonRoad value: <exact> or the midpoint of <intervalStart>/<intervalEnd>, or a plain number."""
+    node = elem.find(path) if elem is not None else None
+    if node is None:
+        raise CommonRoadFormatError(f"{file}: {what}: missing <{path}>")
+    exact = node.find("exact")
+    try:
+        if exact is not None:
+            return float(exact.text)
+        lo, hi = node.find("intervalStart"), node.find("intervalEnd")
+        if lo is not None and hi is not None:
+            return 0.5 * (float(lo.text) + float(hi.text))
+        return float(node.text)
+    except (TypeError, ValueError):
+        raise CommonRoadFormatError(f"{file}: {what}: <{path}> is not a number") from None
+
+
+def _opt_num(elem: ET.Element, path: str, file: str, what: str) -> float:
+    return _num(elem, path, file, what) if elem.find(path) is not None else float("nan")
+
+
+def _points(elem: ET.Element, file: str, what: str) -> np.ndarray:
+    pts = [(float(p.findtext("x")), float(p.findtext("y"))) for p in elem.findall("point")]
+    if not pts:
+        raise CommonRoadFormatError(f"{file}: {what}: no <point>")
+    return np.asarray(pts, np.float64)
+
+
+def _shape_dims(shape: ET.Element | None, file: str, what: str) -> tuple[float, float]:
+    """(length, width) of an obstacle shape: rectangle, circle (2r x 2r) or polygon extent."""
+    if shape is None:
+        raise CommonRoadFormatError(f"{file}: {what}: missing <shape>")
+    rect = shape.find("rectangle")
+    if rect is not None:
+        return float(rect.findtext("length")), float(rect.findtext("width"))
+    circ = shape.find("circle")
+    if circ is not None:
+        r = float(circ.findtext("radius"))
+        return 2 * r, 2 * r
+    poly = shape.find("polygon")
+    if poly is not None:
+        p = _points(poly, file, what)
+        ext = p.max(0) - p.min(0)
+        return float(ext[0]), float(ext[1])
+    raise CommonRoadFormatError(f"{file}: {what}: unsupported <shape> (rectangle, circle or polygon expected)")
+
+
+def _state(st: ET.Element, file: str, what: str) -> tuple[int, float, float, float, float, float]:
+    pos = st.find("position")
+    if pos is None or pos.find("point") is None:
+        raise CommonRoadFormatError(f"{file}: {what}: state without <position><point>")
+    p = pos.find("point")
+    return (
+        int(round(_num(st, "time", file, what))),
+        float(p.findtext("x")),
+        float(p.findtext("y")),
+        _num(st, "orientation", file, what),
+        _opt_num(st, "velocity", file, what),
+        _opt_num(st, "acceleration", file, what),
+    )
+
+
+def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
+    """Parse lanelets, intersections and obstacles of a CommonRoad XML file."""
+    file = str(path)
+    try:
+        root = ET.parse(file).getroot()
+    except FileNotFoundError:
+        raise CommonRoadFormatError(f"{file}: no such file") from None
+    except ET.ParseError as exc:
+        raise CommonRoadFormatError(f"{file}: not well-formed XML ({exc})") from None
+    if root.tag != "commonRoad":
+        raise CommonRoadFormatError(f"{file}: root element is <{root.tag}>, expected <commonRoad>")
+    try:
+        dt = float(root.get("timeStepSize", "nan"))
+    except ValueError:
+        dt = float("nan")
+    if not np.isfinite(dt) or dt <= 0:
+        raise CommonRoadFormatError(f"{file}: attribute timeStepSize of <commonRoad> is missing or invalid")
+    bench = root.get("benchmarkID") or Path(file).stem
+    lanelets: dict[int, Lanelet] = {}
+    for el in root.findall("lanelet"):
+        lid = int(el.get("id"))
+        what = f"lanelet {lid}"
+        lb, rb = el.find("leftBound"), el.find("rightBound")
+        if lb is None or rb is None:
+            raise CommonRoadFormatError(f"{file}: {what}: missing leftBound / rightBound")
+        left, right = _points(lb, file, what), _points(rb, file, what)
+        if left.shape != right.shape or len(left) < 2:
+            raise CommonRoadFormatError(f"{file}: {what}: bounds must have the same number (>= 2) of points, got {len(left)} and {len(right)}")
+
+        def adj(tag: str) -> tuple[int, bool] | None:
+            a = el.find(tag)
+            return None if a is None else (int(a.get("ref")), a.get("drivingDir", "same") == "same")
+
+        lanelets[lid] = Lanelet(
+            id=lid,
+            left=left,
+            right=right,
+            predecessors=[int(e.get("ref")) for e in el.findall("predecessor")],
+            successors=[int(e.get("ref")) for e in el.findall("successor")],
+            adjacent_left=adj("adjacentLeft"),
+            adjacent_right=adj("adjacentRight"),
+        )
+    connectors: set[int] = set()
+    for inter in root.findall("intersection"):
+        for inc in inter.findall("incoming"):
+            for tag in ("successorsRight", "successorsStraight", "successorsLeft"):
+                connectors.update(int(e.get("ref")) for e in inc.findall(tag))
+    tracks: list[Track] = []
+    max_step = 0
+    for kind in ("dynamicObstacle", "staticObstacle"):
+        for el in root.findall(kind):
+            oid = int(el.get("id"))
+            what = f"{kind} {oid}"
+            otype = (el.findtext("type") or "unknown").strip()
+            length, width = _shape_dims(el.find("shape"), file, what)
+            init = el.find("initialState")
+            if init is None:
+                raise CommonRoadFormatError(f"{file}: {what}: missing <initialState>")
+            states = [_state(init, file, what)]
+            traj = el.find("trajectory")
+            if traj is not None:
+                states += [_state(s, file, what) for s in traj.findall("state")]
+            states.sort(key=lambda s: s[0])
+            arr = np.asarray(states, np.float64)
+            steps = arr[:, 0].astype(np.int64)
+            if np.any(np.diff(steps) <= 0):
+                raise CommonRoadFormatError(f"{file}: {what}: repeated time step in its states")
+            max_step = max(max_step, int(steps[-1]))
+            tracks.append(
+                Track(oid, otype, length, width, steps, arr[:, 1:3], arr[:, 3], arr[:, 4], arr[:, 5], static=kind == "staticObstacle")
+            )
+    return CommonRoadScenario(bench, dt, lanelets, tracks, connectors, max_step + 1, file)
+
+
+# --------------------------------------------------------------------------------------------
+# Scene building
+# --------------------------------------------------------------------------------------------
+class _MapIndex:
+    """Lanelet polygons (shapely) for point location."""
+
+    def __init__(self, sc: CommonRoadScenario) -> None:
+        Point, Polygon, _ = _shapely()
+        import shapely
+
+        self.sc = sc
+        self.ids = list(sc.lanelets)
+        self.polys = {}
+        for lid, ll in sc.lanelets.items():
+            p = Polygon(ll.ring)
+            if not p.is_valid:
+                p = shapely.make_valid(p)
+            self.polys[lid] = p
+        self.Point = Point
+
+    def lanelet_at(self, xy: np.ndarray, heading: float, prefer: int | None = None) -> int | None:
+        """The lanelet whose polygon contains `xy`; ties go to `prefer`, then the best-aligned centre line."""
+        pt = self.Point(float(xy[0]), float(xy[1]))
+        hits = [lid for lid in self.ids if self.polys[lid].contains(pt)]
+        if not hits:
+            return None
+        if prefer in hits:
+            return prefer
+        best, best_err = hits[0], np.inf
+        for lid in hits:
+            c = self.sc.lanelets[lid].center
+            i = int(np.argmin(np.hypot(*(c - xy).T)))
+            h = path_headings(c)[i]
+            err = abs(float(wrap_angle(h - heading)))
+            if err < best_err:
+                best, best_err = lid, err
+        return best
+
+
+def _chain(sc: CommonRoadScenario, start: int, traversed: Sequence[int], origin_xy: np.ndarray, ahead_m: float, behind_m: float) -> list[int]:
+    """Lanelet ids along the centre line: predecessors until `behind_m` behind the ego, successors until `ahead_m` ahead."""
+    lls = sc.lanelets
+    trav = set(traversed)
+
+    def pick(cands: list[int]) -> int | None:
+        cands = [c for c in cands if c in lls]
+        if not cands:
+            return None
+        for c in cands:
+            if c in trav:
+                return c
+        return cands[0]
+
+    chain = [start]
+    seen = {start}
+
+    def dist_from(lid: int, end: bool) -> float:
+        c = lls[lid].center
+        return float(np.hypot(*(c[-1 if end else 0] - origin_xy)))
+
+    while dist_from(chain[0], end=False) < behind_m:
+        p = pick(lls[chain[0]].predecessors)
+        if p is None or p in seen:
+            break
+        chain.insert(0, p)
+        seen.add(p)
+    while dist_from(chain[-1], end=True) < ahead_m:
+        s = pick(lls[chain[-1]].successors)
+        if s is None or s in seen:
+            break
+        chain.append(s)
+        seen.add(s)
+    return chain
+
+
+def _same_direction_neighbours(sc: CommonRoadScenario, ids: Iterable[int]) -> set[int]:
+    out = set(ids)
+    todo = list(out)
+    while todo:
+        ll = sc.lanelets.get(todo.pop())
+        if ll is None:
+            continue
+        for adj in (ll.adjacent_left, ll.adjacent_right):
+            if adj is not None and adj[1] and adj[0] in sc.lanelets and adj[0] not in out:
+                out.add(adj[0])
+                todo.append(adj[0])
+    return out
+
+
+def _yaw_rate_and_accel(track: Track, i: int, dt: float) -> tuple[float, float]:
+    """(dv/dt, yaw rate) at state i by central differences (one-sided at the ends)."""
+    j0, j1 = max(i - 1, 0), min(i + 1, len(track.steps) - 1)
+    if j1 == j0:
+        return 0.0, 0.0
+    span = (track.steps[j1] - track.steps[j0]) * dt
+    yaw_rate = float(wrap_angle(track.heading[j1] - track.heading[j0])) / span
+    sp = track.speed
+    dv = 0.0 if np.isnan(sp[j1]) or np.isnan(sp[j0]) else (sp[j1] - sp[j0]) / span
+    return float(dv), yaw_rate
+
+
+def _speeds(track: Track, dt: float) -> np.ndarray:
+    """Recorded speeds, or finite-difference speeds where the file records none."""
+    sp = track.speed.copy()
+    if np.isnan(sp).any() and len(track.steps) > 1:
+        d = np.gradient(track.xy, track.steps * dt, axis=0)
+        fd = np.hypot(d[:, 0], d[:, 1])
+        sp = np.where(np.isnan(sp), fd, sp)
+    return np.nan_to_num(sp)
+
+
+def build_scene(sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 100.0, index: _MapIndex | None = None, gap_m: float = 0.05) -> Scene:
+    """One scene with obstacle `ego_id` as ego at time step `t0`. Raises ConversionSkip.
+
+    Args:
+        radius_m: half-size of the square around the ego centre whose lanelets are kept.
+        gap_m: gaps between lanelets narrower than 2 * gap_m are closed in the ROADBLOCK union.
+    """
+    _, Polygon, unary_union = _shapely()
+    index = index or _MapIndex(sc)
+    by_id = {t.id: t for t in sc.tracks}
+    ego = by_id.get(ego_id)
+    if ego is None:
+        raise ConversionSkip(f"no obstacle {ego_id}")
+    if abs(sc.dt - 0.1) > 1e-9:
+        raise ConversionSkip(f"time step {sc.dt} s; the scene format's grids need 0.1 s")
+    if ego.static or ego.type not in VEHICLE_TYPES:
+        raise ConversionSkip(f"obstacle {ego_id} is a {'static ' if ego.static else ''}{ego.type}, not a vehicle")
+    need = np.arange(t0 - HISTORY_STEPS, t0 + FUTURE_STEPS + 1)
+    idx = [ego.index(int(k)) for k in need]
+    if any(i is None for i in idx):
+        raise ConversionSkip(f"ego {ego_id} is not recorded over steps {need[0]}..{need[-1]}")
+    if t0 + AGENT_STEPS >= sc.num_steps:
+        raise ConversionSkip(f"the scenario ends at step {sc.num_steps - 1}, before t0 + 5 s = {t0 + AGENT_STEPS}")
+    idx = np.asarray(idx)
+    rear = ego_rear_axle_from_center(ego.xy[idx], ego.heading[idx])
+    poses = np.concatenate([rear, ego.heading[idx, None]], 1)  # (56, 3) global rear axle
+    i0 = HISTORY_STEPS
+    origin = poses[i0]
+    rel = poses_to_rel(poses, origin)
+    history = rel[[0, 5, 10, 15]]
+    history[-1] = 0.0
+    future = rel[i0 + 5 :: 5][:8]
+    k0 = int(idx[i0])
+    speeds = _speeds(ego, sc.dt)
+    dv, yaw_rate = _yaw_rate_and_accel(ego, k0, sc.dt)
+    v = float(speeds[k0])
+    a_long = float(ego.accel[k0]) if np.isfinite(ego.accel[k0]) else dv
+    center_xy = ego.xy[k0]
+
+    # -- map: lanelets near the ego, their union as ROADBLOCK
+    half = float(radius_m)
+    box = Polygon([(center_xy[0] - half, center_xy[1] - half), (center_xy[0] + half, center_xy[1] - half), (center_xy[0] + half, center_xy[1] + half), (center_xy[0] - half, center_xy[1] + half)])
+    near = [lid for lid in index.ids if index.polys[lid].intersects(box)]
+    if not near:
+        raise ConversionSkip("no lanelet within the map radius")
+    polys = PolygonSet()
+    union = unary_union([index.polys[lid] for lid in near])
+    # neighbouring lanelets' bounds differ by millimetres in recorded maps, leaving long thin
+    # slivers that would be holes; a morphological closing fills gaps narrower than 2 * gap_m
+    union = union.buffer(gap_m, join_style=2).buffer(-gap_m, join_style=2)
+    next_id = max(sc.lanelets) + 1
+    for part in hole_free_parts(union):
+        if polys.add(to_rel(polygon_ring(part), origin), PolygonType.ROADBLOCK, next_id):
+            next_id += 1
+    for lid in near:
+        ptype = PolygonType.LANE_CONNECTOR if lid in sc.connector_ids else PolygonType.LANE
+        ring = sc.lanelets[lid].ring
+        keep = np.concatenate([[True], np.any(np.diff(ring, axis=0) != 0, axis=1)])
+        polys.add(to_rel(ring[keep], origin), ptype, lid)
+
+    # -- route: lanelets the ego centre traverses from t0 - 1.5 s to t0 + 5 s
+    traversed: list[int] = []
+    prev = None
+    for k in range(t0 - HISTORY_STEPS, t0 + AGENT_STEPS + 1):
+        i = ego.index(k)
+        if i is None:
+            continue
+        lid = index.lanelet_at(ego.xy[i], float(ego.heading[i]), prefer=prev)
+        if lid is not None and lid != prev:
+            traversed.append(lid)
+            prev = lid
+    start = index.lanelet_at(center_xy, float(ego.heading[k0]))
+    if start is None:
+        raise ConversionSkip(f"ego {ego_id} centre is in no lanelet at t0")
+    chain = _chain(sc, start, traversed, ego_rear_axle_from_center(center_xy, ego.heading[k0]), ahead_m=120.0, behind_m=20.0)
+    route = _same_direction_neighbours(sc, list(traversed) + chain)
+    present = set(near)
+    route_ids = [lid for lid in near if lid in route and lid in present]
+    center = np.concatenate([sc.lanelets[lid].center for lid in chain])
+    center_path = np.concatenate([center, path_headings(center)[:, None]], 1)
+    center_rel = densify_path(poses_to_rel(center_path, origin), 1.0)
+
+    # -- agents: every other obstacle over t0 .. t0 + 5 s
+    boxes, valid, types, vels, ids = [], [], [], [], []
+    steps = np.arange(t0, t0 + AGENT_STEPS + 1)
+    for tr in sc.tracks:
+        if tr.id == ego_id or tr.type not in AGENT_TYPE_OF:
+            continue
+        b = np.zeros((NUM_AGENT_STEPS, 5))
+        m = np.zeros(NUM_AGENT_STEPS, bool)
+        sp = _speeds(tr, sc.dt)
+        first_v = None
+        for j, k in enumerate(steps):
+            i = 0 if tr.static else tr.index(int(k))
+            if i is None:
+                continue
+            xy = to_rel(tr.xy[i][None], origin)[0]
+            b[j] = (xy[0], xy[1], float(wrap_angle(tr.heading[i] - origin[2])), tr.length, tr.width)
+            m[j] = True
+            if first_v is None:
+                speed = 0.0 if tr.static else float(sp[i])
+                first_v = rotate(np.array([speed * np.cos(tr.heading[i]), speed * np.sin(tr.heading[i])]), -float(origin[2]))
+        if not m.any():
+            continue
+        boxes.append(b)
+        valid.append(m)
+        types.append(AGENT_TYPE_OF[tr.type])
+        vels.append(first_v)
+        ids.append(tr.id)
+    n = len(ids)
+    scene = scene_from_parts(
+        token=f"{sc.benchmark_id}_ego{ego_id}_t{t0}",
+        log_name=sc.benchmark_id,
+        ego_history=history.astype(np.float32),
+        ego_velocity=np.array([v, 0.0], np.float32),
+        ego_acceleration=np.array([a_long, v * yaw_rate], np.float32),
+        driving_command=driving_command_from_centerline(center_rel),
+        expert_future=future.astype(np.float32),
+        **polys.arrays(),
+        route_lane_ids=np.asarray(route_ids, np.int64),
+        centerline=center_rel.astype(np.float32),
+        agent_boxes=(np.stack(boxes, 1) if n else np.zeros((NUM_AGENT_STEPS, 0, 5))).astype(np.float32),
+        agent_valid=np.stack(valid, 1) if n else np.zeros((NUM_AGENT_STEPS, 0), bool),
+        agent_types=np.asarray(types, np.int8),
+        agent_velocity=np.asarray(vels, np.float32).reshape(n, 2),
+        agent_ids=np.asarray(ids, np.int64),
+    )
+    bad = expert_drivable_violations(scene)
+    if bad:
+        raise ConversionSkip(f"expert footprint leaves the drivable area at t = {', '.join(f'{t:+.1f}' for t in bad)} s")
+    return scene
+
+
+def ego_candidates(sc: CommonRoadScenario, stride: int = 20) -> list[tuple[int, int]]:
+    """(ego id, t0 step) pairs: every recorded vehicle at t0 = first feasible step, then every `stride` steps."""
+    out = []
+    last_t0 = sc.num_steps - 1 - AGENT_STEPS
+    for tr in sc.tracks:
+        if tr.static or tr.type not in VEHICLE_TYPES:
+            continue
+        lo = max(int(tr.steps[0]) + HISTORY_STEPS, HISTORY_STEPS)
+        hi = min(int(tr.steps[-1]) - FUTURE_STEPS, last_t0)
+        out.extend((tr.id, t0) for t0 in range(lo, hi + 1, max(1, stride)))
+    return out
+
+
+def convert_scenario(path: str | os.PathLike, stride: int = 20, radius_m: float = 100.0, max_scenes: int | None = None, gap_m: float = 0.05) -> tuple[list[Scene], list[tuple[str, str]]]:
+    """All scenes of one CommonRoad file: (scenes, [(candidate token, skip reason)])."""
+    sc = read_commonroad_xml(path)
+    index = _MapIndex(sc)
+    scenes, skipped = [], []
+    for ego_id, t0 in ego_candidates(sc, stride):
+        token = f"{sc.benchmark_id}_ego{ego_id}_t{t0}"
+        try:
+            scenes.append(build_scene(sc, ego_id, t0, radius_m, index, gap_m))
+        except ConversionSkip as exc:
+            skipped.append((token, str(exc)))
+        if max_scenes is not None and len(scenes) >= max_scenes:
+            break
+    if not scenes and not skipped:
+        skipped.append((sc.benchmark_id, f"no recorded vehicle spans the {HISTORY_STEPS + AGENT_STEPS + 1} steps a scene needs (scenario has {sc.num_steps})"))
+    return scenes, skipped
+
+
+def convert_commonroad_file(path: str | os.PathLike, out_dir: str | os.PathLike, stride: int = 20, radius_m: float = 100.0, max_scenes: int | None = None, gap_m: float = 0.05) -> dict:
+    """Convert one file into `<out_dir>/<stem>.npz` (a shard) and its report; returns the report."""
+    from feax.data.convert_common import report_path, write_converted, write_report
+
+    path = Path(path)
+    out_dir = Path(out_dir)
+    scenes, skipped = convert_scenario(path, stride, radius_m, max_scenes, gap_m)
+    unit = path.stem
+    shard = None
+    if scenes:
+        shard = str(write_converted(out_dir / f"{unit}.npz", scenes))
+    report = {"unit": unit, "source": str(path), "shard": shard, "converted": [s.token for s in scenes], "skipped": [list(s) for s in skipped]}
+    write_report(report_path(out_dir, unit), report)
+    return report
