@@ -137,7 +137,7 @@ class CollisionGuidance(GuidanceOperator):
         """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
         d, valid = self.distances(x0, context)
         if d.shape[-1] == 0:
-            return x0.new_zeros(x0.shape[0]) * x0.sum((1, 2))  # keeps the graph, zero gradient
+            return (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
         barrier = F.softplus((self.margin_m - d) / self.temperature_m) * valid
         energy = barrier.sum(-1).mean(-1)
         low = torch.where(valid, d.detach(), torch.full_like(d, float("inf"))).flatten(1).amin(1)
@@ -147,4 +147,4 @@ class CollisionGuidance(GuidanceOperator):
             on = low < self.margin_m
         else:
             on = low < 0.0
-        return torch.where(on, energy, torch.zeros_like(energy))
+        return torch.where(on, energy, torch.zeros_like(energy)).to(x0.dtype)

@@ -117,4 +117,4 @@ class DrivableAreaGuidance(GuidanceOperator):
         """
         d = self.corner_distances(x0, context)
         energy = F.softplus((self.margin_m - d) / self.temperature_m).flatten(1).mean(1)
-        return torch.where(self.triggered(d), energy, torch.zeros_like(energy))
+        return torch.where(self.triggered(d), energy, torch.zeros_like(energy)).to(x0.dtype)

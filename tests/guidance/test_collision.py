@@ -1,0 +1,129 @@
+"""CollisionGuidance and the signed box distance (against shapely)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from shapely.geometry import Polygon
+
+from feax.data.scene import collate_scenes
+from feax.geometry.boxes import box_corners, ego_footprint
+from feax.guidance import CollisionGuidance, DrivableAreaGuidance, GuidanceContext, GuidanceSchedule, guide
+from feax.guidance.collision import signed_box_distance
+from feax.guidance.update import guidance_cost
+from feax.testing import AgentSpec, straight_road_scene
+
+from .conftest import straight_plan, to_metres, to_norm
+
+
+def _poly(box):
+    corners = box_corners(box[:2], box[2], box[3], box[4]).numpy()
+    return Polygon(corners)
+
+
+def test_axis_aligned_cases():
+    a = torch.tensor([0.0, 0.0, 0.0, 4.0, 2.0])
+    cases = [
+        (torch.tensor([7.0, 0.0, 0.0, 4.0, 2.0]), 3.0),  # gap along x
+        (torch.tensor([7.0, 5.0, 0.0, 4.0, 2.0]), math.hypot(3.0, 3.0)),  # corner to corner
+        (torch.tensor([3.0, 0.5, 0.0, 4.0, 2.0]), -1.0),  # overlap 1 m along x (1.5 along y)
+        (torch.tensor([0.0, 0.0, 0.0, 4.0, 2.0]), -2.0),  # coincident: shortest exit along y
+    ]
+    for b, expect in cases:
+        assert signed_box_distance(a, b).item() == pytest.approx(expect, abs=1e-5)
+        assert signed_box_distance(b, a).item() == pytest.approx(expect, abs=1e-5)
+
+
+def test_random_pairs_against_shapely():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = torch.tensor([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3), *rng.uniform(0.5, 5, 2)], dtype=torch.float64)
+        b = torch.tensor([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3), *rng.uniform(0.5, 5, 2)], dtype=torch.float64)
+        d = signed_box_distance(a, b).item()
+        pa, pb = _poly(a), _poly(b)
+        if pa.intersects(pb):
+            assert d <= 1e-9
+            # the penetration depth moves the boxes apart: shifting b by |d| along some axis clears it
+        else:
+            assert d == pytest.approx(pa.distance(pb), abs=1e-9)
+
+
+def test_penetration_depth_is_the_minimum_translation():
+    a = torch.tensor([0.0, 0.0, 0.3, 4.0, 2.0], dtype=torch.float64)
+    b = torch.tensor([1.0, 0.8, -0.4, 3.0, 1.5], dtype=torch.float64)
+    depth = -signed_box_distance(a, b).item()
+    assert depth > 0
+    # brute force: the shortest translation of b that separates it, over many directions
+    pa = _poly(a)
+    best = math.inf
+    for ang in np.linspace(0, 2 * math.pi, 720, endpoint=False):
+        u = np.array([math.cos(ang), math.sin(ang)])
+        lo, hi = 0.0, 10.0
+        for _ in range(30):
+            mid = (lo + hi) / 2
+            moved = b.clone()
+            moved[:2] += torch.tensor(u * mid)
+            lo, hi = (lo, mid) if not pa.intersects(_poly(moved)) or pa.touches(_poly(moved)) else (mid, hi)
+        best = min(best, hi)
+    assert depth == pytest.approx(best, abs=2e-3)
+
+
+def test_gradients_are_finite():
+    a = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0], [0.0, 0.0, 0.0, 4.0, 2.0], [1.0, 1.0, 0.5, 4.0, 2.0]], requires_grad=True)
+    b = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0], [7.0, 5.0, 0.0, 4.0, 2.0], [1.5, 1.0, 0.2, 4.0, 2.0]])
+    signed_box_distance(a, b).sum().backward()
+    assert torch.isfinite(a.grad).all()
+
+
+def _ctx(scene, n=1):
+    return GuidanceContext(collate_scenes([scene]), torch.zeros(n, dtype=torch.long))
+
+
+def test_pushes_a_plan_out_of_a_stopped_vehicle():
+    # stopped car at x = 20 m, 1.6 m to the right: a straight plan at 5 m/s clips its left side
+    scene = straight_road_scene(agents=[AgentSpec(20.0, -1.6, speed=0.0, length=4.5, width=1.9)])
+    ctx = _ctx(scene)
+    op = CollisionGuidance()
+    plan = straight_plan(5.0)[None]
+    d, valid = op.distances(plan, ctx)
+    assert d[valid].min() < -0.4  # overlapping at the planned times around 3.5 - 4 s
+    schedule = GuidanceSchedule()
+    x = to_norm(plan)
+    for j in (1, 2, 3):
+        x = guide(x, [op], ctx, j, schedule, to_metres)
+    after = to_metres(x)
+    d_after, _ = op.distances(after, ctx)
+    assert d_after.min() > 0  # out of the vehicle
+    assert (after[0, :, 1] - plan[0, :, 1]).max() > 0.3  # by moving left, away from it
+    assert (after[0, :, 1] - plan[0, :, 1]).min() > -1e-4
+
+
+def test_objects_absent_at_the_planned_time_are_ignored():
+    scene = straight_road_scene(agents=[AgentSpec(20.0, 0.0)])
+    scene.agent_valid[:] = False
+    plan = straight_plan(5.0)[None].requires_grad_(True)
+    op = CollisionGuidance(trigger="always")
+    cost = op.cost(plan, _ctx(scene))
+    assert cost.item() == 0.0
+    no_agents = op.cost(plan, _ctx(straight_road_scene()))
+    assert no_agents.item() == 0.0
+
+
+def test_reads_the_objects_at_the_planned_times():
+    # an object crossing the ego's path: only the pose at t = 2 s meets it
+    ego_x_at_2s = 10.0
+    scene = straight_road_scene(agents=[AgentSpec(ego_x_at_2s + 1.461, -10.0, heading=math.pi / 2, speed=5.0)])
+    op = CollisionGuidance()
+    d, valid = op.distances(straight_plan(5.0)[None], _ctx(scene))
+    assert d[0, :, 0].argmin().item() == 3 and d[0, 3, 0] < 0
+    assert (d[0, [0, 1, 6, 7], 0] > 2).all()
+
+
+def test_operators_sum():
+    scene = straight_road_scene(agents=[AgentSpec(20.0, -1.6)])
+    ctx = _ctx(scene)
+    plan = straight_plan(5.0, y=torch.full((8,), -0.5))[None]
+    ops = [CollisionGuidance(weight=2.0), DrivableAreaGuidance(weight=0.5)]
+    total = guidance_cost(plan, ops, ctx)
+    torch.testing.assert_close(total, 2.0 * ops[0].cost(plan, ctx) + 0.5 * ops[1].cost(plan, ctx))
+    assert (ops[0].cost(plan, ctx) > 0).all() and (ops[1].cost(plan, ctx) > 0).all()
