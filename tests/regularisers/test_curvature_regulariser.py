@@ -50,7 +50,7 @@ def test_positive_on_a_zig_zag_and_descends():
 def test_the_binomial_kernel_is_blind_to_a_period_two_zig_zag():
     # [1, 4, 6, 4, 1] / 16 has a zero at the Nyquist frequency (1 - 4 + 6 - 4 + 1 = 0): the
     # authors' estimator cannot see waypoints alternating left / right; smoothing off can
-    zig = zigzag([(-1.0) ** i * 1.5 for i in range(8)])
+    zig = zigzag([(-1.0) ** i * 1.5 for i in range(8)], speed=8.0)
     assert AdaptiveCurvatureRegulariser()(zig).item() == pytest.approx(0.0, abs=1e-6)
     assert AdaptiveCurvatureRegulariser(smoothing=None)(zig).item() > 0.1
 
