@@ -328,6 +328,7 @@ def render_scene(
     future_steps: int = 40,
     title: str | None = None,
     info: Mapping[str, float | str] | None = None,
+    legend: bool = True,
 ) -> np.ndarray:
     """Draw one scene in BEV: map, route, agents and their futures, expert, plan, violations.
 
@@ -346,6 +347,7 @@ def render_scene(
         future_steps: agent future drawn, in 10 Hz steps (40 = 4 s).
         title: first line of the caption (default: the token).
         info: extra `key: value` pairs for the caption (e.g. PDMS, subscores).
+        legend: draw the colour legend (bottom left).
 
     Returns:
         (H, W, 3) uint8 BGR image, H x W = `view.size`.
@@ -406,7 +408,8 @@ def render_scene(
         _text(img, line, (6, 16 + 16 * i))
     if flags:
         _text(img, " ".join(flags), (6, 16 + 16 * len(lines)), PLAN_VIOLATION)
-    _legend(img, plan is not None, show_expert, plan_before_guidance is not None, x0_steps is not None)
+    if legend:
+        _legend(img, plan is not None, show_expert, plan_before_guidance is not None, x0_steps is not None)
     return img
 
 
