@@ -77,3 +77,75 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     if mask is not None:
         out = torch.where(mask.sum(1, keepdim=True) >= 2, out, torch.zeros_like(out))
     return out
+
+
+def _edge_chunks(polygons: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
+    """Split padded rings into chunks of `chunk` edges with their bounding boxes.
+
+    Returns:
+        edges: (B, P, C, chunk, 4) edge end points (ax, ay, bx, by);
+        boxes: (B, P, C, 4) chunk bounds (xmin, xmax, ymin, ymax).
+    """
+    B, P, V, _ = polygons.shape
+    pad = (-V) % chunk
+    if pad:  # more copies of the first vertex: zero-length edges that never cross a ray
+        polygons = torch.cat([polygons, polygons[:, :, :1].expand(B, P, pad, 2)], 2)
+    nxt = torch.roll(polygons, shifts=-1, dims=-2)
+    edges = torch.cat([polygons, nxt], -1).reshape(B, P, -1, chunk, 4)
+    xs = edges[..., [0, 2]].flatten(-2)
+    ys = edges[..., [1, 3]].flatten(-2)
+    boxes = torch.stack([xs.amin(-1), xs.amax(-1), ys.amin(-1), ys.amax(-1)], -1)
+    return edges, boxes
+
+
+def points_in_polygons_sparse(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None, chunk: int = 8) -> Tensor:
+    """`points_in_polygons` with the same semantics, computed only where it can be true.
+
+    A point can be strictly inside a polygon only if it is strictly inside the polygon's
+    bounding box; of that polygon's edges only chunks whose box reaches the point's
+    rightward ray (or touches the point, for the boundary test) can change the answer. The
+    crossing-number and on-edge tests then run on those (point, edge chunk) pairs alone, so
+    the cost follows the local geometry instead of P x V.
+
+    Args:
+        points: (B, M, 2); polygons: (B, P, V, 2) padded rings; polygon_mask: (B, P) bool.
+        chunk: edges per bounding-box chunk.
+
+    Returns:
+        (B, M, P) bool, strict interior.
+    """
+    B, M, _ = points.shape
+    P = polygons.shape[1]
+    out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
+    if P == 0 or M == 0:
+        return out
+    edges, cboxes = _edge_chunks(polygons, chunk)
+    pmin = polygons.amin(2)  # (B, P, 2)
+    pmax = polygons.amax(2)
+    px, py = points[..., 0, None], points[..., 1, None]  # (B, M, 1)
+    cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
+    if polygon_mask is not None:
+        cand = cand & polygon_mask[:, None, :]
+    b, m, p = torch.nonzero(cand, as_tuple=True)
+    if b.numel() == 0:
+        return out
+    qx, qy = points[b, m, 0], points[b, m, 1]  # (n,)
+    cb = cboxes[b, p]  # (n, C, 4)
+    near = (cb[..., 3] >= qy[:, None]) & (cb[..., 2] <= qy[:, None]) & (cb[..., 1] >= qx[:, None])
+    pair, ci = torch.nonzero(near, as_tuple=True)
+    e = edges[b[pair], p[pair], ci]  # (k, chunk, 4)
+    ax, ay, bx, by = e.unbind(-1)
+    x, y = qx[pair, None], qy[pair, None]
+    straddle = (ay > y) != (by > y)
+    dy = by - ay
+    safe_dy = torch.where(dy == 0, torch.ones_like(dy), dy)
+    x_cross = ax + (y - ay) * (bx - ax) / safe_dy
+    crossings = (straddle & (x < x_cross)).sum(-1)
+    cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+    within = (x >= torch.minimum(ax, bx)) & (x <= torch.maximum(ax, bx)) & (y >= torch.minimum(ay, by)) & (y <= torch.maximum(ay, by))
+    on_edge = ((cross == 0) & within).any(-1)
+    n = b.numel()
+    count = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, crossings)
+    boundary = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, on_edge.long())
+    out[b, m, p] = (count % 2 == 1) & (boundary == 0)
+    return out

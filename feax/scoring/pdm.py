@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
-from feax.geometry.polygons import points_in_polygons, project_to_polyline
+from feax.geometry.polygons import points_in_polygons_sparse, project_to_polyline
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import (
     NUM_STATES,
@@ -157,7 +157,7 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     px = torch.stack([cx + fx + lx, cx - fx + lx, cx - fx - lx, cx + fx - lx, cx, x], -1)
     py = torch.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly, cy, y], -1)
     pts = torch.stack([px, py], -1).reshape(B, K * T * 6, 2)
-    inside = points_in_polygons(pts, batch.polygons.to(dtype), batch.polygon_mask).reshape(B, K, T, 6, -1)
+    inside = points_in_polygons_sparse(pts, batch.polygons.to(dtype), batch.polygon_mask).reshape(B, K, T, 6, -1)
     types = batch.polygon_types[:, None, None, None, :]
     lane = (types == PolygonType.LANE) | (types == PolygonType.LANE_CONNECTOR)
     drivable = (types == PolygonType.ROADBLOCK) | (types == PolygonType.INTERSECTION) | (types == PolygonType.CARPARK_AREA)
