@@ -25,6 +25,8 @@ class TrajectoryNormalizer(nn.Module):
             (filled from `datamodule.stats` by :meth:`fit_stats` before training; until then the
             normaliser refuses to run).
         x_range, y_range, heading_range: (low, high) for "explicit".
+        min_span: datamodule ranges narrower than this (metres / radians; e.g. a split of
+            straight drives has y in [0, 0]) are widened symmetrically to it.
     """
 
     def __init__(
@@ -33,8 +35,10 @@ class TrajectoryNormalizer(nn.Module):
         x_range: Sequence[float] | None = None,
         y_range: Sequence[float] | None = None,
         heading_range: Sequence[float] | None = None,
+        min_span: float = 1.0,
     ) -> None:
         super().__init__()
+        self.min_span = float(min_span)
         if source not in ("navsim", "explicit", "datamodule"):
             raise ValueError(f"unknown normalization source {source!r}; choose 'navsim', 'explicit' or 'datamodule'")
         self.source = source
@@ -76,8 +80,9 @@ class TrajectoryNormalizer(nn.Module):
         """
         if self.source != "datamodule":
             return
-        low, high = _parse_stats(stats)
-        self.set_ranges(low, high)
+        low, high = (torch.tensor(v, dtype=torch.float64) for v in _parse_stats(stats))
+        pad = (self.min_span - (high - low)).clamp(min=0) / 2
+        self.set_ranges((low - pad).float(), (high + pad).float())
 
     def _require_ready(self) -> None:
         if not bool(self.ready):

@@ -1,4 +1,5 @@
-"""LightningModules: the imitation-learning stage (and, later, GRPO post-training)."""
+"""LightningModules: the imitation-learning stage and GRPO post-training."""
 from feax.modules.il import ILModule
+from feax.modules.grpo import GRPOModule
 
-__all__ = ["ILModule"]
+__all__ = ["ILModule", "GRPOModule"]

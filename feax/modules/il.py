@@ -83,7 +83,7 @@ class ILModule(pl.LightningModule):
     @staticmethod
     def _make_metrics(prefix: str) -> MetricCollection:
         """Evaluation metrics, each updated with (trajectories (B, H, 3) metres, batch)."""
-        metrics: dict[str, Any] = {"displacement": DisplacementError()}
+        metrics: dict[str, Any] = {"planning": PlanningScore(), "displacement": DisplacementError()}
         return MetricCollection(metrics, prefix=prefix, compute_groups=False)
 
     @property
@@ -92,8 +92,10 @@ class ILModule(pl.LightningModule):
         return self.ema_planner if self.ema_planner is not None else self.planner
 
     # ------------------------------------------------------------------------------ fit
-    def on_fit_start(self) -> None:
-        dm = getattr(self.trainer, "datamodule", None)
+    def setup(self, stage: str) -> None:
+        # runs after the datamodule's setup and before a checkpoint (ckpt_path) is restored, so a
+        # checkpoint's stored ranges always win over the datamodule's
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         stats = getattr(dm, "stats", None)
         for p in (self.planner, self.ema_planner):
             if p is not None and p.normalizer.source == "datamodule" and not bool(p.normalizer.ready):
@@ -164,6 +166,48 @@ class ILModule(pl.LightningModule):
 
     def predict_step(self, batch: SceneBatch, batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
         return {"tokens": batch.tokens, "trajectories": self.plan(batch).cpu()}
+
+
+class PlanningScore(Metric):
+    """Mean PDMS and subscores (NAVSIM v1, `feax.scoring.PDMScorer`) and feasibility violation rates.
+
+    compute() returns {"pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"} (means over scenes,
+    in [0, 1]) and "da_violation_rate" (share of scenes whose DAC is 0: the ego box leaves the
+    drivable area) and "curvature_violation_rate" (share of plans with some |kappa_i| above the
+    adaptive bound, `feax.geometry.curvature`).
+
+    Args:
+        scorer_dtype: "float64" (reference precision) or "float32".
+    """
+
+    higher_is_better = True
+    full_state_update = False
+    NAMES = ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort", "da_violation_rate", "curvature_violation_rate")
+
+    def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        from feax.scoring.pdm import PDMScorer
+
+        self.scorer = PDMScorer(dtype=scorer_dtype, nan_policy="fail")
+        for name in self.NAMES:
+            self.add_state(name, torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
+        """trajectories: (B, H, 3) one plan per scene, metres / radians."""
+        from feax.geometry.curvature import curvature_profile
+
+        res = self.scorer.score(batch, trajectories[:, None].detach())
+        for name in ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"):
+            setattr(self, name, getattr(self, name) + getattr(res, name)[:, 0].double().sum().to(self.count.device))
+        self.da_violation_rate += (res.dac[:, 0] == 0).double().sum().to(self.count.device)
+        prof = curvature_profile(trajectories.detach().float())
+        self.curvature_violation_rate += prof.violation.double().sum().to(self.count.device)
+        self.count += trajectories.shape[0]
+
+    def compute(self) -> dict[str, Tensor]:
+        n = self.count.clamp(min=1)
+        return {name: (getattr(self, name) / n).float() for name in self.NAMES}
 
 
 class DisplacementError(Metric):

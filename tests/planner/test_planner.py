@@ -53,6 +53,10 @@ def test_normalizer_from_datamodule_stats_and_state_dict():
     m = TrajectoryNormalizer("datamodule")
     m.load_state_dict(n.state_dict())
     torch.testing.assert_close(m.normalize(torch.tensor([40.0, 0.0, 0.0])), torch.tensor([1.0, 0.0, 0.0]))
+    # a degenerate split (straight drives only: y in [0, 0]) is widened to min_span
+    d = TrajectoryNormalizer("datamodule", min_span=2.0)
+    d.fit_stats({"x": [0.0, 40.0], "y": [0.0, 0.0], "heading": [0.0, 0.5]})
+    assert d.low.tolist() == [0.0, -1.0, -0.75] and d.high.tolist() == [40.0, 1.0, 1.25]
     with pytest.raises(ValueError, match="cannot read"):
         TrajectoryNormalizer("datamodule").fit_stats({"foo": 1})
     with pytest.raises(ValueError, match="high > low"):
