@@ -194,3 +194,26 @@ def advantage_statistics(advantages: Tensor, rewards: Tensor, eps: float = 1e-8)
         "max": a.max(),
         "degenerate_groups": (spread <= eps).float().mean(),
     }
+
+
+def motion_flags(trajectories: Tensor, reverse_tol_m: float = 0.25, stop_distance_m: float = 1.0) -> dict[str, Tensor]:
+    """Reward-hacking symptoms of planned trajectories: reversing and stopping.
+
+    A pose step reverses when its displacement along the previous pose's heading is below
+    -`reverse_tol_m` (the t0 pose is the origin, heading 0); a trajectory stops when its last
+    pose is within `stop_distance_m` of the origin (4 s at under 0.25 m/s with the defaults).
+
+    Args:
+        trajectories: (..., H, 3) poses in the t0 rear-axle frame, metres / radians.
+
+    Returns:
+        {"reverse": (...) bool, "stop": (...) bool}.
+    """
+    poses = trajectories.float()
+    prev = torch.cat([torch.zeros_like(poses[..., :1, :]), poses[..., :-1, :]], -2)
+    d = poses[..., :2] - prev[..., :2]
+    forward = d[..., 0] * torch.cos(prev[..., 2]) + d[..., 1] * torch.sin(prev[..., 2])
+    return {
+        "reverse": (forward < -reverse_tol_m).any(-1),
+        "stop": poses[..., -1, :2].norm(dim=-1) < stop_distance_m,
+    }
