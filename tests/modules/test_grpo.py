@@ -210,3 +210,69 @@ def test_resume_from_a_grpo_checkpoint_without_the_il_checkpoint(tmp_path, il_ch
     torch.testing.assert_close(seen["exp_avg"], exp_avg, rtol=0, atol=0)
     for k, v in m2.reference.state_dict().items():
         torch.testing.assert_close(v, saved_ref[k], rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------------------- the YAML configs
+CONFIGS = Path(__file__).parents[2] / "configs"
+
+
+def _cli_data_args(dataset):
+    return [
+        f"--data.init_args.root={dataset}", "--data.init_args.generate=false",
+        "--data.init_args.batch_size=2", "--data.init_args.eval_batch_size=4",
+        "--trainer.accelerator=cpu", "--trainer.devices=1", "--trainer.enable_progress_bar=false",
+    ]
+
+
+@pytest.fixture(scope="module")
+def il_run(tmp_path_factory):
+    """A one-step `feax fit --config configs/il.yaml` in a temporary working directory."""
+    import os
+    import sys
+
+    from feax.cli import main
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from il_helpers import write_dataset
+
+    work = tmp_path_factory.mktemp("grpo-cli")
+    dataset = write_dataset(work / "data", {"train": 4, "val": 4, "test": 4})
+    old = os.getcwd()
+    os.chdir(work)
+    try:
+        rc = main(["fit", "--config", str(CONFIGS / "il.yaml"), *_cli_data_args(dataset),
+                   "--trainer.max_steps=1", "--trainer.check_val_every_n_epoch=1", "--trainer.limit_val_batches=1"])
+    finally:
+        os.chdir(old)
+    assert rc == 0
+    (ckpt,) = list(work.glob("runs/il/version_*/checkpoints/last.ckpt"))
+    return work, dataset, ckpt
+
+
+@pytest.mark.parametrize("config", ["grpo.yaml", "grpo_plain.yaml"])
+def test_grpo_configs_fast_dev_run_after_il(il_run, config, monkeypatch):
+    from feax.cli import main
+
+    work, dataset, _ = il_run
+    monkeypatch.chdir(work)  # the default il_checkpoint pattern runs/il/version_*/... resolves here
+    assert main(["fit", "--config", str(CONFIGS / config), *_cli_data_args(dataset),
+                 "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"]) == 0
+
+
+def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch, capsys):
+    from feax.cli import main
+
+    work, dataset, il_ckpt = il_run
+    monkeypatch.chdir(work)
+    assert main(["fit", "--config", str(CONFIGS / "grpo.yaml"), *_cli_data_args(dataset),
+                 "--model.init_args.group_size=2", "--trainer.max_steps=1", "--trainer.limit_val_batches=0"]) == 0
+    (grpo_ckpt,) = list(work.glob("runs/grpo/version_*/checkpoints/last.ckpt"))
+
+    def table(config, ckpt):
+        capsys.readouterr()
+        assert main(["test", "--config", str(CONFIGS / config), *_cli_data_args(dataset), f"--ckpt_path={ckpt}"]) == 0
+        out = capsys.readouterr().out
+        return sorted({w for w in out.split() if w.startswith("test/")})
+
+    il_keys, grpo_keys = table("il.yaml", il_ckpt), table("grpo.yaml", grpo_ckpt)
+    assert "test/pdms" in il_keys and il_keys == grpo_keys

@@ -1,0 +1,120 @@
+"""A fast dev run of every IL config (main recipe, ablation rows, paper size, loggers) through `feax fit`.
+
+The data is a handful of hand-built scenes written into tmp_path, so the configs' own synthetic
+generation is not exercised here; everything else in each YAML is.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from feax.cli import main
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "modules"))  # --import-mode=importlib adds no test folders
+from il_helpers import write_dataset  # noqa: E402
+
+CONFIGS = Path(__file__).parents[2] / "configs"
+ROWS = sorted(p.name for p in (CONFIGS / "ablation").glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("il-data"), {"train": 8, "val": 4, "test": 4})
+
+
+def fit_args(dataset, tmp_path, *configs, extra=()):
+    args = ["fit"]
+    for c in configs:
+        args += ["--config", str(CONFIGS / c)]
+    return args + [
+        f"--data.init_args.root={dataset}",
+        "--data.init_args.generate=false",
+        "--data.init_args.batch_size=4",
+        "--data.init_args.eval_batch_size=4",
+        "--trainer.fast_dev_run=1",
+        "--trainer.accelerator=cpu",
+        "--trainer.devices=1",
+        f"--trainer.default_root_dir={tmp_path}",
+        *extra,
+    ]
+
+
+def test_il_yaml_fast_dev_run(dataset, tmp_path):
+    assert main(fit_args(dataset, tmp_path, "il.yaml")) == 0
+
+
+@pytest.mark.parametrize("row", ROWS)
+def test_ablation_rows_fast_dev_run(dataset, tmp_path, row):
+    assert main(fit_args(dataset, tmp_path, "il.yaml", f"ablation/{row}")) == 0
+
+
+@pytest.mark.parametrize("logger", ["csv.yaml", "wandb.yaml"])
+def test_logger_configs(dataset, tmp_path, logger, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.chdir(tmp_path)  # the loggers write under ./runs
+    assert main(fit_args(dataset, tmp_path, "il.yaml", f"logger/{logger}")) == 0
+
+
+def test_ablation_rows_differ_only_where_the_row_differs(capsys):
+    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / logger name."""
+
+    def resolved(*configs):
+        args = ["fit"] + [a for c in configs for a in ("--config", str(CONFIGS / c))] + ["--print_config"]
+        assert main(args) == 0
+        return yaml.safe_load(capsys.readouterr().out)
+
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    base = flat(resolved("il.yaml"))
+    pl = "model.init_args.planner.init_args."
+    allowed = {
+        "eps.yaml": {pl + "parameterisation", pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
+        "x0.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
+        "x0_curvature.yaml": {pl + "guidance", "model.init_args.eval_guidance"},
+        "guidance.yaml": set(),
+    }
+    assert set(allowed) == set(ROWS)
+    for row, keys in allowed.items():
+        cfg = flat(resolved("il.yaml", f"ablation/{row}"))
+        changed = {k for k in set(base) | set(cfg) if base.get(k) != cfg.get(k)}
+        changed = {k for k in changed if not k.startswith("trainer.logger")}  # each row logs under its own name
+        assert changed == keys, (row, changed ^ keys)
+
+
+@pytest.mark.slow
+def test_paper_config_fast_dev_run_bf16(dataset, tmp_path):
+    """Paper-size DiT (16 x 8 x 384, RMSNorm, SwiGLU) under bf16-mixed; DDP and GPUs swapped for one CPU process."""
+    extra = ["--trainer.strategy=auto", "--trainer.precision=bf16-mixed", "--data.init_args.num_workers=0"]
+    assert main(fit_args(dataset, tmp_path, "il.yaml", "paper/il.yaml", extra=extra)) == 0
+
+
+def test_paper_vlm_features_config(dataset, tmp_path):
+    """The cached-feature variant reads a FeatureStore (features made up here: only the wiring is tested)."""
+    from feax.data.features import FeatureStoreWriter
+    from feax.data.scene import load_scenes
+
+    store = tmp_path / "features"
+    rng = np.random.default_rng(0)
+    with FeatureStoreWriter(store, width=1536, dtype="float16") as w:
+        for s in load_scenes(dataset):
+            w.add(s.token, rng.normal(size=(6, 1536)).astype(np.float32))
+    extra = [
+        "--trainer.strategy=auto", "--trainer.precision=32-true", "--data.init_args.num_workers=0",
+        f"--data.init_args.features_dir={store}",
+        # a small DiT keeps this a unit test; the paper-size one is exercised by the slow test above
+        "--model.init_args.planner.init_args.denoiser.init_args.width=32",
+        "--model.init_args.planner.init_args.denoiser.init_args.depth=1",
+        "--model.init_args.planner.init_args.denoiser.init_args.heads=2",
+        "--model.init_args.planner.init_args.denoiser.init_args.token_dim=32",
+        "--model.init_args.planner.init_args.encoders=[{class_path: CachedFeatureEncoder, init_args: {in_dim: 1536, out_dim: 32}}]",
+    ]
+    assert main(fit_args(dataset, tmp_path, "il.yaml", "paper/il.yaml", "paper/vlm_features.yaml", extra=extra)) == 0
