@@ -495,6 +495,56 @@ def planner_intermediates(planner: Any, batch: SceneBatch, seed: int = 0, guidan
     return {"plan": roll.trajectories[:, 0], "plan_before_guidance": unguided[:, 0], "x0_steps": x0}
 
 
+def load_model(configs: Sequence[str], ckpt: str | None = None, overrides: Sequence[str] = ()) -> tuple[pl.LightningModule, Any]:
+    """Build a model and its datamodule from LightningCLI configs, and load checkpoint weights.
+
+    Args:
+        configs: YAML config files, applied in order (as ``--config`` repeated).
+        ckpt: checkpoint whose ``state_dict`` is loaded (strict), or None for fresh weights.
+        overrides: further CLI arguments, e.g. ``["--data.init_args.max_scenes=64"]``.
+
+    Returns:
+        (model in eval mode on CPU, datamodule or None).
+    """
+    if not configs:
+        raise ValueError("building the model needs its config: give --config (e.g. configs/il.yaml)")
+    for c in configs:
+        if not Path(c).is_file():
+            raise FileNotFoundError(f"config file not found: {c}")
+    if ckpt is not None and not Path(ckpt).is_file():
+        raise FileNotFoundError(f"checkpoint not found: {ckpt}")
+    from feax.lightning_cli import FeaxCLI
+
+    import sys
+
+    args = [a for c in configs for a in ("--config", str(c))] + list(overrides)
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else "feax"]  # args is the truth (LightningCLI warns otherwise)
+    try:
+        cli = FeaxCLI(args=args, run=False, save_config_callback=None)
+    finally:
+        sys.argv = saved
+    model = cli.model
+    if ckpt is not None:
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        if "state_dict" not in state:
+            raise ValueError(f"{ckpt}: not a Lightning checkpoint (no 'state_dict')")
+        model.load_state_dict(state["state_dict"])
+    return model.eval(), getattr(cli, "datamodule", None)
+
+
+def extras_transform(datamodule: Any) -> Any:
+    """The datamodule's per-scene observation transform (BEV raster, cached features), or None."""
+    if datamodule is None:
+        return None
+    bev, features = getattr(datamodule, "bev", None), getattr(datamodule, "features_dir", None)
+    if bev is None and not features:
+        return None
+    from feax.data.datamodule import _Extras  # the exact transform its loaders apply
+
+    return _Extras(bev, features)
+
+
 # --------------------------------------------------------------------------------------------
 # Lightning callbacks
 # --------------------------------------------------------------------------------------------
@@ -640,7 +690,7 @@ class ResultsWriter(pl.Callback):
         all_plans = np.concatenate(plans)[keep]
         rows = [rows[i] for i in keep]
         out = self.resolve_dir(trainer)
-        name = self.name or out.parent.name
+        name = self.name or _run_name(trainer, out)
         self.summary = write_run(out, rows, plans=all_plans, name=name, speed_edges=self.speed_edges, plots=self.plots)
         self.written_to = out
         if worst:
@@ -668,6 +718,15 @@ class ResultsWriter(pl.Callback):
             images.append(img)
         if images:
             viz.save_png(folder.parent / "worst_scenes.png", viz.tile(images, 4))
+
+
+def _run_name(trainer: pl.Trainer, out: Path) -> str:
+    """'<logger name>/version_<v>' under a logger, else the output folder's parent name."""
+    logger = trainer.logger
+    if logger is not None and getattr(logger, "name", None):
+        v = getattr(logger, "version", None)
+        return f"{logger.name}/version_{v}" if isinstance(v, int) else f"{logger.name}/{v}" if v else str(logger.name)
+    return out.parent.name
 
 
 def _caption(row: Mapping[str, Any]) -> dict[str, Any]:
