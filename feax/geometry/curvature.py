@@ -66,8 +66,8 @@ def adaptive_bound(speed: Tensor, kappa_geo: float = KAPPA_GEO, a_lat_max: float
         (...) bound, 1/m.
 
     Example:
-        >>> adaptive_bound(torch.tensor([0.0, 10.0])).tolist()  # doctest: +ELLIPSIS
-        [0.166..., 0.06...]
+        >>> [round(b, 4) for b in adaptive_bound(torch.tensor([0.0, 10.0])).tolist()]
+        [0.166, 0.06]
     """
     dynamic = a_lat_max / (speed * speed + eps_v)
     return torch.minimum(dynamic, torch.full_like(dynamic, kappa_geo))

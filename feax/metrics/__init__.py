@@ -1,1 +1,2 @@
-
+"""metrics: torchmetrics classes (PDMS subscores, violation rates); maths in functional helpers."""
+from feax.metrics.violations import CurvatureViolationRate, DrivableAreaViolationRate, ViolationsBySpeed  # noqa: F401

@@ -1,0 +1,122 @@
+"""`feax feasibility`: the trajectory-space feasibility report of any planner's proposals.
+
+One CSV row per (scene, proposal): ``token, proposal, max_abs_curvature, curvature_violation,
+drivable_violation, min_corner_sdf_m``. Curvature comes from the shared estimator with its
+default settings on the 8 planned poses; the drivable violation from the exact polygon test
+of the 8 footprints; the minimum corner distance from the drivable SDF (paper window, 0.2 m).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import tempfile
+from pathlib import Path
+
+HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
+COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenes", required=True, nargs="+", type=Path, help="scene files / shards / folders holding every token of the proposals")
+    parser.add_argument("--proposals", required=True, type=Path, help="proposals .npz: tokens (S,), trajectories (S, K, 8, 3)")
+    parser.add_argument("--out", required=True, type=Path, help="output CSV")
+    parser.add_argument("--batch-size", type=int, default=32, help="scenes per batch (default: %(default)s)")
+
+
+def read_proposals(path: Path):
+    """(tokens list[str], trajectories (S, K, H, 3) float32) of a proposals file; FeaxError if malformed."""
+    import numpy as np
+
+    from feax.cli import FeaxError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise FeaxError(f"proposals file {path}: no such file") from None
+    except Exception as exc:
+        raise FeaxError(f"proposals file {path}: not a readable .npz ({exc})") from None
+    for key in ("tokens", "trajectories"):
+        if key not in arrays:
+            raise FeaxError(f"proposals file {path}: missing key {key!r}")
+    tokens, traj = arrays["tokens"], arrays["trajectories"]
+    if tokens.ndim != 1 or tokens.dtype.kind != "U":
+        raise FeaxError(f"proposals file {path}: key 'tokens' must be a 1-D str array, got {tokens.dtype} {tokens.shape}")
+    if traj.ndim != 4 or traj.shape[0] != len(tokens) or traj.shape[-1] != 3 or traj.shape[2] < 1:
+        raise FeaxError(f"proposals file {path}: key 'trajectories' must have shape ({len(tokens)}, K, 8, 3), got {traj.shape}")
+    if not np.isfinite(traj).all():
+        raise FeaxError(f"proposals file {path}: key 'trajectories' holds a non-finite value")
+    return [str(t) for t in tokens], traj.astype(np.float32)
+
+
+def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
+    """Report rows for scenes[i] with proposals trajectories[i] ((S, K, H, 3) array)."""
+    import numpy as np
+    import torch
+
+    from feax.data.raster import SDF_WINDOW, drivable_sdf_batch
+    from feax.data.scene import collate_scenes
+    from feax.geometry.boxes import ego_footprint
+    from feax.geometry.curvature import curvature_profile
+    from feax.geometry.sdf import sample_grid_per_item
+    from feax.metrics.violations import drivable_violation
+
+    rows = []
+    for start in range(0, len(scenes), batch_size):
+        chunk = scenes[start : start + batch_size]
+        batch = collate_scenes(chunk)
+        traj = torch.from_numpy(np.ascontiguousarray(trajectories[start : start + len(chunk)]))  # (b, K, H, 3)
+        b, K, H, _ = traj.shape
+        prof = curvature_profile(traj)
+        drv = drivable_violation(traj, batch)
+        corners = ego_footprint(traj).reshape(b * K, H * 4, 2)
+        index = torch.arange(b).repeat_interleave(K)
+        sdf = sample_grid_per_item(drivable_sdf_batch(batch, SDF_WINDOW), corners, index, SDF_WINDOW).amin(-1).view(b, K)
+        kmax = prof.max_abs_kappa
+        for i, scene in enumerate(chunk):
+            for k in range(K):
+                rows.append((scene.token, k, float(kmax[i, k]), int(prof.violation[i, k]), int(drv[i, k]), float(sdf[i, k])))
+    return rows
+
+
+def write_csv(path: Path, rows: list[tuple]) -> None:
+    """Atomic CSV write (temporary file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS)
+            for r in rows:
+                w.writerow([r[0], r[1], f"{r[2]:.6g}", r[3], r[4], f"{r[5]:.4f}"])
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    from feax.cli import FeaxError
+    from feax.data.scene import iter_scenes
+
+    if args.batch_size < 1:
+        raise FeaxError(f"--batch-size must be >= 1, got {args.batch_size}")
+    tokens, traj = read_proposals(args.proposals)
+    wanted = set(tokens)
+    try:
+        found = {s.token: s for s in iter_scenes(args.scenes) if s.token in wanted}
+    except FileNotFoundError as exc:
+        raise FeaxError(str(exc)) from None
+    missing = [t for t in tokens if t not in found]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise FeaxError(f"proposals file {args.proposals}: token {missing[0]!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}")
+    rows = feasibility_rows([found[t] for t in tokens], traj, args.batch_size)
+    write_csv(args.out, rows)
+    n = len(rows)
+    curv = sum(r[3] for r in rows)
+    drv = sum(r[4] for r in rows)
+    print(f"{n} proposals of {len(tokens)} scenes: curvature violations {curv} ({100 * curv / max(n, 1):.2f} %), drivable-area violations {drv} ({100 * drv / max(n, 1):.2f} %) -> {args.out}")
+    return 0
