@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     nv.add_argument("--out", required=True, type=Path, help="output folder: one shard <log_name>.npz per log, plus reports")
     nv.add_argument("--scene-filter", type=Path, default=None, help="token list: a navsim split YAML (key 'tokens') or a text file, one token a line")
     nv.add_argument("--map-version", default="nuplan-maps-v1.0", help="name of the map version json (default: %(default)s)")
-    nv.add_argument("--frame-interval", type=int, default=1, help="window stride in frames (navtest/navtrain 1, navmini 14)")
+    nv.add_argument("--frame-interval", type=int, default=None, help="window stride in frames (navtest/navtrain 1, navmini 14; default: the filter's, else 1)")
     nv.add_argument("--allow-no-route", action="store_true", help="keep scenes whose current frame has no roadblock_ids (navsim drops them)")
     nv.add_argument("--allow-missing-annotations", action="store_true", help="convert frames without 'anns' with no agents (unfit for scoring)")
     nv.add_argument("--workers", type=int, default=1, help="processes, one log at a time each")
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
 
         result = convert_navsim(
             logs=args.logs, maps_root=args.maps_root, out_dir=args.out, scene_filter=args.scene_filter, map_version=args.map_version,
-            frame_interval=args.frame_interval, require_route=not args.allow_no_route, allow_missing_annotations=args.allow_missing_annotations,
+            frame_interval=args.frame_interval, require_route=False if args.allow_no_route else None, allow_missing_annotations=args.allow_missing_annotations,
             workers=args.workers, overwrite=args.overwrite,
         )
     _print_summary(result, args.out)

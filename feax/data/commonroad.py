@@ -484,26 +484,26 @@ def build_scene(sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 
     for tr in sc.tracks:
         if tr.id == ego_id or tr.type not in AGENT_TYPE_OF:
             continue
-        b = np.zeros((NUM_AGENT_STEPS, 5))
-        m = np.zeros(NUM_AGENT_STEPS, bool)
-        sp = _speeds(tr, sc.dt)
-        first_v = None
-        for j, k in enumerate(steps):
-            i = 0 if tr.static else tr.index(int(k))
-            if i is None:
-                continue
-            xy = to_rel(tr.xy[i][None], origin)[0]
-            b[j] = (xy[0], xy[1], float(wrap_angle(tr.heading[i] - origin[2])), tr.length, tr.width)
-            m[j] = True
-            if first_v is None:
-                speed = 0.0 if tr.static else float(sp[i])
-                first_v = rotate(np.array([speed * np.cos(tr.heading[i]), speed * np.sin(tr.heading[i])]), -float(origin[2]))
+        if tr.static:
+            rows = np.zeros(len(steps), np.int64)
+            m = np.ones(len(steps), bool)
+        else:
+            pos = np.searchsorted(tr.steps, steps)
+            rows = np.minimum(pos, len(tr.steps) - 1)
+            m = tr.steps[rows] == steps
         if not m.any():
             continue
+        b = np.zeros((NUM_AGENT_STEPS, 5))
+        b[m, :2] = to_rel(tr.xy[rows[m]], origin)
+        b[m, 2] = wrap_angle(tr.heading[rows[m]] - origin[2])
+        b[m, 3], b[m, 4] = tr.length, tr.width
+        first = rows[int(np.argmax(m))]
+        speed = 0.0 if tr.static else float(_speeds(tr, sc.dt)[first])
+        h = float(tr.heading[first])
         boxes.append(b)
         valid.append(m)
         types.append(AGENT_TYPE_OF[tr.type])
-        vels.append(first_v)
+        vels.append(rotate(np.array([speed * np.cos(h), speed * np.sin(h)]), -float(origin[2])))
         ids.append(tr.id)
     n = len(ids)
     scene = scene_from_parts(

@@ -79,10 +79,10 @@ def test_every_real_scene_validates_and_expert_stays_on_the_road(converted, tmp_
     assert total >= 30
 
 
-def test_scene_geometry_matches_the_raw_states():
-    """Expert pose at +2 s and an agent box at t0, recomputed by hand from the XML numbers."""
+def test_scene_geometry_matches_the_raw_states(converted):
+    """Expert pose at +2 s and every agent box at t0 and t0 + 3 s, recomputed by hand from the XML numbers."""
     sc = read_commonroad_xml(DATA / "USA_US101-4_1_T-1.xml")
-    scenes, _ = convert_scenario(DATA / "USA_US101-4_1_T-1.xml")
+    scenes, _ = converted["USA_US101-4_1_T-1.xml"]
     s = scenes[0]
     ego_id, t0 = int(s.token.split("_ego")[1].split("_t")[0]), int(s.token.rsplit("_t", 1)[1])
     tracks = {t.id: t for t in sc.tracks}
@@ -97,14 +97,16 @@ def test_scene_geometry_matches_the_raw_states():
     dx, dy = x2 - x0, y2 - y0
     want = (np.cos(h0) * dx + np.sin(h0) * dy, -np.sin(h0) * dx + np.cos(h0) * dy, h2 - h0)
     np.testing.assert_allclose(s.expert_future[3], want, atol=1e-4)
-    n = 0
-    aid = int(s.agent_ids[n])
-    a = tracks[aid]
-    i = a.index(t0)
-    dx, dy = a.xy[i, 0] - x0, a.xy[i, 1] - y0
-    want = (np.cos(h0) * dx + np.sin(h0) * dy, -np.sin(h0) * dx + np.cos(h0) * dy, a.heading[i] - h0, a.length, a.width)
-    np.testing.assert_allclose(s.agent_boxes[0, n], want, atol=1e-4)
-    assert s.agent_valid[0, n]
+    for n, aid in enumerate(s.agent_ids.tolist()):
+        a = tracks[aid]
+        for j in (0, 30):
+            i = a.index(t0 + j)
+            assert s.agent_valid[j, n] == (i is not None)
+            if i is None:
+                continue
+            dx, dy = a.xy[i, 0] - x0, a.xy[i, 1] - y0
+            want = (np.cos(h0) * dx + np.sin(h0) * dy, -np.sin(h0) * dx + np.cos(h0) * dy, a.heading[i] - h0, a.length, a.width)
+            np.testing.assert_allclose(s.agent_boxes[j, n], want, atol=1e-4)
     assert ego_id not in s.agent_ids.tolist()
     np.testing.assert_allclose(s.ego_velocity, [ego.speed[ego.index(t0)], 0.0], atol=1e-5)
 
@@ -242,7 +244,7 @@ def test_cli_converts_resumes_and_reports(tmp_path):
     for f in ("USA_US101-4_1_T-1.xml", "USA_Peach-4_8_T-1.xml"):
         (src / f).write_bytes((DATA / f).read_bytes())
     out = tmp_path / "out"
-    assert main(["convert", "commonroad", str(src), "--out", str(out), "--stride", "35"]) == 0
+    assert main(["convert", "commonroad", str(src), "--out", str(out), "--stride", "35", "--max-scenes-per-file", "3"]) == 0
     shard = out / "USA_US101-4_1_T-1.npz"
     scenes = read_scenes(shard)
     rep = json.loads((out / "USA_US101-4_1_T-1.report.json").read_text())
@@ -250,6 +252,6 @@ def test_cli_converts_resumes_and_reports(tmp_path):
     rows = (out / "skipped.csv").read_text().splitlines()
     assert sum(r.startswith("USA_Peach-4_8_T-1,") for r in rows) == 1
     mtime = shard.stat().st_mtime_ns
-    assert main(["convert", "commonroad", str(src), "--out", str(out), "--stride", "35"]) == 0
+    assert main(["convert", "commonroad", str(src), "--out", str(out), "--stride", "35", "--max-scenes-per-file", "3"]) == 0
     assert shard.stat().st_mtime_ns == mtime  # resumed: nothing redone
     assert main(["validate", str(out)]) == 0
