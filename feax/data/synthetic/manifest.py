@@ -62,6 +62,8 @@ class ShardEntry:
     file: str
     count: int
     sha256: str
+    drafts: int = 0  # scenes drawn, including the rejected ones
+    rejected: dict[str, int] = field(default_factory=dict)  # reason -> rejected drafts
 
 
 @dataclass

@@ -1,0 +1,256 @@
+"""Generate a synthetic dataset folder: splits of shards, manifest with checksums, train stats.
+
+Shard k of split X is a pure function of (seed, X, k, shard size): every scene slot draws its
+scene type from its own seed, a rejected draft is redrawn from the next attempt's seed, and
+shards are written byte-deterministically, so the same seed gives the same bytes on any machine
+and with any number of worker processes. The manifest is rewritten after every shard; a rerun
+skips shards whose file matches the manifest checksum (resume after interruption).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+import zlib
+from collections import Counter
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from feax.data.scene import FORMAT_VERSION, Scene, read_scenes, write_shard
+from feax.data.synthetic.manifest import (
+    SPLITS,
+    DatasetIntegrityError,
+    Manifest,
+    ShardEntry,
+    compute_expert_stats,
+    read_manifest,
+    sha256_file,
+    write_stats,
+)
+
+GENERATOR = "feax.data.synthetic"
+GENERATOR_VERSION = "1"
+MAX_ATTEMPTS = 40
+DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
+# PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
+# evaluation splits by default; train references are opt-in (`feax reference` can add them later)
+DEFAULT_REFERENCE_SPLITS = ("val", "test", "test-hard")
+
+
+def _split_code(split: str) -> int:
+    return zlib.crc32(split.encode()) & 0x7FFFFFFF
+
+
+def _ranges(split: str):
+    from feax.data.synthetic.maps import HARD_RANGES, TRAIN_RANGES
+
+    return HARD_RANGES if split == "test-hard" else TRAIN_RANGES
+
+
+def shard_plan(sizes: dict[str, int], shard_size: int) -> list[tuple[str, int, int]]:
+    """[(split, shard index, scene count)] in generation order."""
+    plan = []
+    for split in SPLITS:
+        n = int(sizes.get(split, 0))
+        for k in range(int(math.ceil(n / shard_size))):
+            plan.append((split, k, min(shard_size, n - k * shard_size)))
+    for split in sizes:
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
+    return plan
+
+
+def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True) -> tuple[list[Scene], int, Counter]:
+    """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons."""
+    import torch
+
+    from feax.data.synthetic.maps import SCENE_TYPES
+    from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+
+    torch.set_num_threads(1)
+    ranges = _ranges(split)
+    kinds = list(SCENE_MIX)
+    p = np.array([SCENE_MIX[k] for k in kinds])
+    p = p / p.sum()
+    scenes: list[Scene] = []
+    reasons: Counter = Counter()
+    drafts = 0
+    code = _split_code(split)
+    for j in range(count):
+        slot = shard * shard_size + j
+        kind = kinds[int(np.random.default_rng([seed, code, slot]).choice(len(kinds), p=p))]
+        assert kind in SCENE_TYPES
+        token = f"syn{GENERATOR_VERSION}-{split}-{slot:06d}"
+        for attempt in range(MAX_ATTEMPTS):
+            drafts += 1
+            rng = np.random.default_rng([seed, code, slot, attempt + 1])
+            try:
+                scene, _ = generate_scene(rng, token, ranges, kind=kind, log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}")
+            except Rejected as exc:
+                reasons[exc.reason] += 1
+                continue
+            scenes.append(scene)
+            break
+        else:  # pragma: no cover - the mix is tuned far from this
+            raise RuntimeError(f"{token}: no valid {kind} scene in {MAX_ATTEMPTS} attempts ({dict(reasons)})")
+    if with_reference:
+        add_reference(scenes)
+    return scenes, drafts, reasons
+
+
+def add_reference(scenes: list[Scene], batch: int = 64) -> None:
+    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, batched."""
+    from feax.scoring.pdm_closed import pdm_closed_trajectory
+
+    for i in range(0, len(scenes), batch):
+        part = scenes[i : i + batch]
+        ref = pdm_closed_trajectory(part).detach().cpu().numpy().astype(np.float32)
+        for s, r in zip(part, ref):
+            s.reference_trajectory = r
+
+
+def _work(task: tuple) -> dict:
+    out, seed, split, shard, count, shard_size, with_reference = task
+    scenes, drafts, reasons = generate_shard_scenes(seed, split, shard, count, shard_size, with_reference)
+    rel = f"{split}/shard-{shard:05d}.npz"
+    path = write_shard(Path(out) / rel, scenes)
+    return {"split": split, "shard": shard, "entry": ShardEntry(rel, len(scenes), sha256_file(path), drafts, dict(sorted(reasons.items())))}
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def generate_dataset(
+    out: str | os.PathLike,
+    sizes: dict[str, int] | None = None,
+    seed: int = 0,
+    shard_size: int = 250,
+    workers: int | None = None,
+    progress: bool = True,
+    reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
+    on_shard: Callable[[dict], None] | None = None,
+) -> Manifest:
+    """Generate (or finish generating) a dataset folder.
+
+    Args:
+        out: dataset folder (created).
+        sizes: split -> number of scenes (default `DEFAULT_SIZES`).
+        seed: master seed.
+        shard_size: scenes per shard.
+        workers: processes (default: all CPUs, at most the number of shards to make).
+        progress: show a tqdm progress bar.
+        reference_splits: splits whose scenes get the PDM-Closed reference (scene key
+            ``reference_trajectory``) at generation.
+        on_shard: called with each finished shard's record (tests use it to interrupt).
+
+    Returns:
+        The final manifest (also in ``out/manifest.json``); ``out/stats.json`` holds the train
+        split's expert min/max when it has a train split.
+
+    Raises:
+        DatasetIntegrityError: `out` holds a dataset from another seed / generator version /
+            shard size.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = dict(DEFAULT_SIZES if sizes is None else sizes)
+    plan = shard_plan(sizes, shard_size)
+    ref_splits = sorted(set(reference_splits))
+    bad = [s for s in ref_splits if s not in SPLITS]
+    if bad:
+        raise ValueError(f"reference_splits: unknown split(s) {bad}; splits are {', '.join(SPLITS)}")
+    config = {"reference_splits": ref_splits, "scene_mix": _mix(), "max_attempts": MAX_ATTEMPTS}
+    old = read_manifest(out)
+    if old is not None and (old.seed != seed or old.generator_version != GENERATOR_VERSION or old.shard_size != shard_size or old.config.get("reference_splits") != ref_splits):
+        raise DatasetIntegrityError(
+            f"{out}: holds a dataset with seed {old.seed}, generator version {old.generator_version}, shard size "
+            f"{old.shard_size}, reference splits {old.config.get('reference_splits')}; asked for seed {seed}, version "
+            f"{GENERATOR_VERSION}, shard size {shard_size}, reference splits {ref_splits}: use another --out folder or delete this one"
+        )
+    man = Manifest(GENERATOR, GENERATOR_VERSION, FORMAT_VERSION, seed, shard_size, {s: int(sizes.get(s, 0)) for s in SPLITS if s in sizes}, {}, config)
+    # resume: keep finished shards whose bytes still match
+    done: dict[tuple[str, int], ShardEntry] = {}
+    if old is not None:
+        for split, entries in old.shards.items():
+            for e in entries:
+                k = int(Path(e.file).stem.split("-")[-1])
+                want = next((c for s, kk, c in plan if s == split and kk == k), None)
+                p = out / e.file
+                if want == e.count and p.exists() and sha256_file(p) == e.sha256:
+                    done[(split, k)] = e
+    todo = [(str(out), seed, s, k, c, shard_size, s in ref_splits) for s, k, c in plan if (s, k) not in done]
+
+    def record(split: str, k: int, e: ShardEntry) -> None:
+        done[(split, k)] = e
+        man.shards = {s: [done[(s, kk)] for ss, kk, _ in plan if ss == s and (s, kk) in done] for s in man.planned}
+        man.complete = len(done) == len(plan)
+        man.write(out)
+
+    man.shards = {s: [done[(s, kk)] for ss, kk, _ in plan if ss == s and (s, kk) in done] for s in man.planned}
+    man.complete = len(done) == len(plan)
+    man.write(out)
+    total = sum(c for _, _, c in plan)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=sum(e.count for e in done.values()), unit="scene", desc=f"feax generate {out.name}", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
+    try:
+        if n_workers == 1:
+            results = map(_work, todo)
+            for r in results:
+                record(r["split"], r["shard"], r["entry"])
+                if bar is not None:
+                    bar.update(r["entry"].count)
+                if on_shard is not None:
+                    on_shard(r)
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
+            with ctx.Pool(n_workers, initializer=_init_worker) as pool:
+                for r in pool.imap_unordered(_work, todo):
+                    record(r["split"], r["shard"], r["entry"])
+                    if bar is not None:
+                        bar.update(r["entry"].count)
+                    if on_shard is not None:
+                        on_shard(r)
+    finally:
+        if bar is not None:
+            bar.close()
+    man.config = dict(config)
+    if "train" in man.planned and man.planned["train"] > 0 and man.complete:
+        files = [out / e.file for e in man.shards["train"]]
+        write_stats(out, compute_expert_stats(np.stack([s.expert_future for s in read_scenes(f)]) for f in files))
+    man.write(out)
+    del t0
+    return man
+
+
+def _mix() -> dict[str, float]:
+    from feax.data.synthetic.scenes import SCENE_MIX
+
+    return dict(SCENE_MIX)
+
+
+def rejection_summary(man: Manifest, split: str | None = None) -> dict:
+    """Drafts, rejections and reasons over the manifest's shards (one split or all)."""
+    drafts, reasons = 0, Counter()
+    n = 0
+    for s, entries in man.shards.items():
+        if split is not None and s != split:
+            continue
+        for e in entries:
+            drafts += e.drafts
+            n += e.count
+            reasons.update(e.rejected)
+    rej = sum(reasons.values())
+    return {"drafts": drafts, "accepted": n, "rejected": rej, "rate_percent": 100.0 * rej / max(1, drafts), "reasons": dict(reasons)}

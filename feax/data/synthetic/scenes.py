@@ -1,0 +1,406 @@
+"""One synthetic scene: map, traffic, expert, checks, and the conversion to the scene format.
+
+`generate_scene(seed_seq, token, ranges)` draws a scene type, builds its map, places traffic for
+the situation (lead vehicles that brake or stand, queues, oncoming and crossing traffic, parked
+cars, cones, crossing pedestrians), drives the expert, checks it (footprint inside the drivable
+area at every 10 Hz step, curvature within the adaptive bound, no collision) and returns the
+scene in the t0 rear-axle frame, or None when the expert breaks a check (the caller redraws).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from feax.data.scene import Scene
+from feax.data.synthetic.maps import BUILDERS, LEFT, RIGHT, STRAIGHT, MapRanges, SceneMap
+from feax.data.synthetic.traffic import (
+    NUM_STEPS,
+    T0_INDEX,
+    EgoParams,
+    IDMParams,
+    Pedestrian,
+    StopLine,
+    Vehicle,
+    pedestrian_states,
+    simulate_ego,
+    simulate_vehicles,
+    speed_envelope,
+)
+from feax.geometry.boxes import ego_footprint
+from feax.geometry.curvature import curvature_profile
+from feax.geometry.polygons import points_in_polygons
+from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
+
+# scene type -> probability (the mix is tuned so the benchmark discriminates; see docs/synthetic.md)
+SCENE_MIX = {
+    "straight": 0.12,
+    "curve": 0.18,
+    "merge": 0.07,
+    "lane_change": 0.06,
+    "narrow": 0.11,
+    "intersection": 0.18,
+    "t_junction": 0.12,
+    "carpark": 0.16,
+}
+LAST_CHECK_INDEX = T0_INDEX + 40  # t = 4.0 s, the end of the expert future
+FUTURE_INDICES = T0_INDEX + 5 * np.arange(1, 9)  # t = 0.5 ... 4.0 s
+HISTORY_INDICES = np.array([0, 5, 10, 15])  # t = -1.5, -1.0, -0.5, 0.0 s
+MAP_RADIUS = 100.0
+
+
+@dataclass
+class SceneInfo:
+    """What the generator knows about a scene (for the report; not stored in the scene file)."""
+
+    kind: str
+    command: int
+    curve_radius: float
+    lead: str
+    tags: dict[str, float] = field(default_factory=dict)
+
+
+class Rejected(Exception):
+    """The expert of a draft scene broke a check; `reason` says which."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _ego_box(poses: np.ndarray) -> np.ndarray:
+    """(T, 5) ego boxes (centre x, y, heading, length, width) from rear-axle poses (T, 3)."""
+    c = poses[:, :2] + PACIFICA.rear_axle_to_center * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], -1)
+    return np.concatenate([c, poses[:, 2:3], np.full((len(poses), 1), PACIFICA.length), np.full((len(poses), 1), PACIFICA.width)], -1)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 0.0) -> np.ndarray:
+    """(T, N) closed-set overlap of boxes a (T, 5) (grown by grow_l / grow_w on each side) and b (T, N, 5)."""
+    out = np.zeros(b.shape[:2], bool)
+    if b.shape[1] == 0:
+        return out
+    # only agents that ever come within reach of the ego need the full test
+    reach = np.hypot(a[:, 3] / 2 + grow_l, a[:, 4] / 2 + grow_w)[:, None] + np.hypot(b[..., 3], b[..., 4]) / 2
+    d2 = (b[..., 0] - a[:, None, 0]) ** 2 + (b[..., 1] - a[:, None, 1]) ** 2
+    cols = np.flatnonzero((d2 <= reach**2).any(0))
+    if len(cols):
+        out[:, cols] = sat_overlap(a[:, None, :], b[:, cols], grow_l, grow_w)
+    return out
+
+
+def sat_overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 0.0) -> np.ndarray:
+    """Separating-axis overlap of oriented boxes (..., 5) = (x, y, heading, length, width),
+    broadcast against each other; box a grown by grow_l / grow_w on each side. Closed sets."""
+    ha_l, ha_w = a[..., 3] / 2 + grow_l, a[..., 4] / 2 + grow_w
+    hb_l, hb_w = b[..., 3] / 2, b[..., 4] / 2
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    # bounding circles first: most pairs are far apart
+    near = dx * dx + dy * dy <= (np.hypot(ha_l, ha_w) + np.hypot(hb_l, hb_w)) ** 2
+    if not near.any():
+        return near
+    ca, sa, cb, sb = np.cos(a[..., 2]), np.sin(a[..., 2]), np.cos(b[..., 2]), np.sin(b[..., 2])
+    out = near
+    for ux, uy in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        ra = ha_l * np.abs(ca * ux + sa * uy) + ha_w * np.abs(-sa * ux + ca * uy)
+        rb = hb_l * np.abs(cb * ux + sb * uy) + hb_w * np.abs(-sb * ux + cb * uy)
+        out = out & (np.abs(dx * ux + dy * uy) <= ra + rb)
+    return out
+
+
+def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
+    keys = list(options)
+    p = np.array([options[k] for k in keys], np.float64)
+    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+
+
+# lead-vehicle situation on the ego's path, per scene type
+LEAD_MIX = {
+    "straight": {"none": 0.15, "cruise": 0.25, "brake": 0.3, "stopped": 0.2, "queue": 0.1},
+    "curve": {"none": 0.45, "cruise": 0.25, "brake": 0.2, "stopped": 0.1},
+    "merge": {"none": 0.5, "cruise": 0.3, "brake": 0.2},
+    "lane_change": {"none": 1.0},
+    "narrow": {"none": 0.45, "cruise": 0.2, "brake": 0.2, "stopped": 0.15},
+    "intersection": {"none": 0.35, "cruise": 0.2, "queue": 0.35, "brake": 0.1},
+    "t_junction": {"none": 0.35, "cruise": 0.2, "queue": 0.35, "brake": 0.1},
+    "carpark": {"none": 0.7, "cruise": 0.15, "queue": 0.15},
+}
+
+
+def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: float, v0: float, r: MapRanges, lead: str) -> tuple[list[Vehicle], float]:
+    """Vehicles for the scene's streams; returns them and the ego's speed at t = -1.5 s."""
+    vehicles: list[Vehicle] = []
+    ego_stream = m.streams[0]
+    s_ego = s_t0 - 1.5 * v0  # approximate ego position at t = -1.5 s
+    v_ego0 = v0
+
+    def veh(stream, s, v, v_des, **kw):
+        return Vehicle(stream=stream, s=s, v=v, v_des=v_des, length=float(rng.uniform(4.2, 5.2)), width=float(rng.uniform(1.75, 2.05)),
+                       idm=IDMParams(a_max=float(rng.uniform(1.0, 2.0)), b=2.0, s0=2.0, T=float(rng.uniform(1.0, 1.8))), **kw)
+
+    front = s_ego + PACIFICA.front_length
+    if lead == "cruise":
+        v_l = v0 * float(rng.uniform(0.6, 1.05))
+        gap = 2.0 + v0 * float(rng.uniform(1.2, 2.5)) + float(rng.uniform(0, 10))
+        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0)))
+    elif lead == "brake":
+        v_l = v0 * float(rng.uniform(0.8, 1.05))
+        gap = 2.0 + v0 * float(rng.uniform(1.2, 2.2)) + float(rng.uniform(0, 8))
+        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-0.5, 2.0)),
+                            decel=float(rng.uniform(2.5, 5.5)), v_after=float(rng.choice([0.0, 0.0, v_l * 0.4]))))
+    elif lead == "stopped":
+        # a standing vehicle the expert can stop behind comfortably
+        d_stop = v0**2 / (2 * 1.8) + 2.5 + float(rng.uniform(0, 12)) + 1.5 * v0
+        vehicles.append(veh(0, front + d_stop + 2.4, 0.0, 0.0, behaviour="stopped"))
+    elif lead == "queue":
+        # a queue standing at the intersection mouth / ahead; the ego is stopped or arriving
+        v_ego0 = float(rng.choice([0.0, rng.uniform(0.0, 1.5), rng.uniform(2.0, 6.0)]))
+        v0 = v_ego0
+        s_ego = s_t0 - 1.5 * v0
+        front = s_ego + PACIFICA.front_length
+        first = front + 2.0 + 2.4 + (v0**2 / 3.0 + 1.5 * v0 if v0 > 0 else float(rng.uniform(0.3, 2.0)))
+        t_go = float(rng.uniform(-1.0, 2.5))
+        pos = first
+        for k in range(int(rng.integers(1, 4))):
+            vehicles.append(veh(0, pos, 0.0, m.speed_limit * float(rng.uniform(0.7, 1.0)), behaviour="hold", t_go=t_go + 0.8 * k))
+            pos += 4.8 + float(rng.uniform(2.0, 3.5))
+        vehicles.sort(key=lambda a: a.s)
+    # other streams: same-direction neighbours, oncoming, crossing
+    dens = r.traffic_density
+    for k, st in enumerate(m.streams[1:], start=1):
+        n = {"same": rng.poisson(1.2 * dens), "oncoming": rng.poisson(1.3 * dens), "cross": rng.poisson(0.5 * dens)}.get(st.kind, 0)
+        if m.kind == "carpark":
+            n = min(n, 1)
+        taken: list[float] = []
+        for _ in range(int(n)):
+            sp = float(rng.uniform(5.0, max(10.0, st.path.length - 30.0)))
+            if any(abs(sp - q) < 9.0 for q in taken):
+                continue
+            taken.append(sp)
+            v = st.speed_limit * float(rng.uniform(0.5, 1.0))
+            beh = "stopped" if (st.kind == "same" and rng.random() < 0.15) else "cruise"
+            vehicles.append(veh(k, sp, 0.0 if beh == "stopped" else v, v, behaviour=beh))
+    return vehicles, v_ego0
+
+
+def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind: str | None = None, log_name: str = "") -> tuple[Scene, SceneInfo]:
+    """Draw one scene; raises `Rejected` when the expert breaks a check."""
+    kind = kind or _choose(rng, SCENE_MIX)
+    m = BUILDERS[kind](rng, ranges)
+    path = m.ego_path
+    ego = EgoParams(
+        idm=IDMParams(a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))),
+        a_lat=float(rng.uniform(1.6, 2.6)),
+        v_cruise=m.speed_limit * float(rng.uniform(0.88, 1.0)),
+    )
+    if kind == "carpark":
+        ego.idm.a_max = float(rng.uniform(0.6, 1.1))
+        ego.a_lat = float(rng.uniform(1.0, 1.6))
+    env = speed_envelope(path, ego.v_cruise, ego.a_lat, ego.b_env)
+    s_t0 = float(rng.uniform(*m.ego_s0))
+    v0 = float(np.interp(s_t0, path.s, env)) * float(rng.uniform(0.75, 1.0))
+    if kind == "carpark":
+        v0 = float(rng.choice([0.0, rng.uniform(0.3, 1.8), rng.uniform(1.5, 3.0)]))
+    lead = _choose(rng, LEAD_MIX[kind])
+    vehicles, v_init = _place_traffic(rng, m, ego, s_t0, v0, ranges, lead)
+    if kind == "lane_change":
+        # the reason for the lane change: a standing vehicle in the ego's lane
+        j = int(m.tags["obstacle_lane"])
+        k = next(i for i, st in enumerate(m.streams) if st.kind == "same" and abs(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5)
+        vehicles.append(Vehicle(stream=k, s=m.tags["obstacle_s"], v=0.0, v_des=0.0, behaviour="stopped"))
+        del j
+    s_init = max(2.0, s_t0 - 1.5 * v_init)
+    paths = [st.path for st in m.streams]
+    poses, speeds, arc = simulate_vehicles(vehicles, paths)
+    lead_idx = [i for i, a in enumerate(vehicles) if a.stream == 0]
+    s_lead = np.zeros((NUM_STEPS, len(lead_idx)))
+    if lead_idx:
+        # leaders move on the ego path: their arc length is their stream coordinate
+        s_lead = arc[:, lead_idx]
+    # pedestrians crossing the route, timed to cross near the ego's arrival
+    peds: list[Pedestrian] = []
+    stops: list[StopLine] = []
+    p_ped = {"carpark": 0.35, "narrow": 0.3, "intersection": 0.3, "t_junction": 0.3, "straight": 0.25}.get(kind, 0.1)
+    if m.crossings and rng.random() < p_ped:
+        s_c, half = m.crossings[int(rng.integers(0, len(m.crossings)))]
+        if s_c > s_init + 8.0:
+            p = m.route.at(s_c)
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            n = np.array([-math.sin(p[2]), math.cos(p[2])])
+            start = p[:2] + side * n * (half + 1.0)
+            speed = float(rng.uniform(0.9, 1.6))
+            t_arr = (s_c - s_init) / max(v_init, 2.0) - 1.5
+            t_in = t_arr - float(rng.uniform(0.0, 2.5))  # pedestrian reaches the ego corridor
+            t_start = t_in - (half + 1.0 - 2.3) / speed
+            peds.append(Pedestrian((float(start[0]), float(start[1])), float(p[2] - side * math.pi / 2), speed, t_start, s_c))
+            t_out = t_start + (half + 1.0 + 2.3) / speed
+            stops.append(StopLine(s_c - 1.6, t_in - 2.0, t_out))
+    ego_run = simulate_ego(path, s_init, v_init, ego, s_lead, speeds[:, lead_idx] if lead_idx else np.zeros((NUM_STEPS, 0)),
+                           np.array([vehicles[i].length for i in lead_idx]), stops)
+    pose = ego_run["pose"]
+    # ---------------------------------------------------------------- agents: movers, parked, static
+    boxes = [np.concatenate([poses[:, i], np.full((NUM_STEPS, 1), a.length), np.full((NUM_STEPS, 1), a.width)], -1) for i, a in enumerate(vehicles)]
+    types = [AgentType.VEHICLE] * len(vehicles)
+    movable = [a.stream != 0 and a.behaviour != "stopped" for a in vehicles]
+    essential = [not mv for mv in movable]
+    ped_poses = pedestrian_states(peds)
+    for k, pd in enumerate(peds):
+        boxes.append(np.concatenate([ped_poses[:, k], np.full((NUM_STEPS, 1), pd.length), np.full((NUM_STEPS, 1), pd.width)], -1))
+        types.append(AgentType.PEDESTRIAN)
+        movable.append(False)
+        essential.append(True)
+    for x, y, h in m.parking:
+        boxes.append(np.tile([x, y, h, float(rng.uniform(4.3, 5.0)), float(rng.uniform(1.8, 2.0))], (NUM_STEPS, 1)))
+        types.append(AgentType.VEHICLE)
+        movable.append(False)
+        essential.append(True)
+    for x, y, h in m.static_spots:
+        t = int(rng.choice([AgentType.TRAFFIC_CONE, AgentType.BARRIER]))
+        dims = (0.4, 0.4) if t == AgentType.TRAFFIC_CONE else (1.5, 0.5)
+        boxes.append(np.tile([x, y, h, *dims], (NUM_STEPS, 1)))
+        types.append(t)
+        movable.append(False)
+        essential.append(True)
+    ego_boxes = _ego_box(pose)
+    keep = np.ones(len(boxes), bool)
+    if boxes:
+        B = np.stack(boxes, 1)  # (T, N, 5)
+        hit = _overlap(ego_boxes[: LAST_CHECK_INDEX + 1], B[: LAST_CHECK_INDEX + 1])
+        # culling margin: grown ego and its 0.3 / 0.6 / 0.9 s constant-velocity projections (PDM TTC)
+        near = _overlap(ego_boxes[: LAST_CHECK_INDEX + 1], B[: LAST_CHECK_INDEX + 1], 1.0, 0.8)
+        v = ego_run["v"]
+        for d in (3, 6, 9):
+            proj = ego_boxes[: LAST_CHECK_INDEX + 1].copy()
+            shift = v[: LAST_CHECK_INDEX + 1] * 0.1 * d
+            proj[:, 0] += shift * np.cos(proj[:, 2])
+            proj[:, 1] += shift * np.sin(proj[:, 2])
+            near |= _overlap(proj, B[d : LAST_CHECK_INDEX + 1 + d], 0.3, 0.3)
+        for n in range(len(boxes)):
+            if movable[n] and near[:, n].any():
+                keep[n] = False
+            elif essential[n] and hit[:, n].any():
+                raise Rejected("collision")
+        # agents that overlap each other (spawned on crossing streams) are dropped, later ones first
+        idx = np.flatnonzero(keep)
+        if len(idx) > 1:
+            for j in idx:
+                if not (movable[j] and keep[j]):
+                    continue
+                others = np.array([i for i in idx if i != j and keep[i] and (i < j or not movable[i])], np.int64)
+                if len(others) and _overlap(B[T0_INDEX:, j], B[T0_INDEX:, others]).any():
+                    keep[j] = False
+    # ---------------------------------------------------------------- frame: t0 rear axle
+    x0, y0, h0 = pose[T0_INDEX]
+    c, s = math.cos(h0), math.sin(h0)
+    R = np.array([[c, s], [-s, c]])  # world -> ego rotation
+
+    def to_ego_xy(xy: np.ndarray) -> np.ndarray:
+        return (xy - np.array([x0, y0])) @ R.T
+
+    def to_ego_pose(p: np.ndarray) -> np.ndarray:
+        out = np.empty_like(p)
+        out[..., :2] = to_ego_xy(p[..., :2])
+        out[..., 2] = (p[..., 2] - h0 + math.pi) % (2 * math.pi) - math.pi
+        return out
+
+    ego_local = to_ego_pose(pose)
+    # polygons within the map radius of the ego centre (NAVSIM's +-100 m square)
+    centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
+    polys, ptypes, pids = [], [], []
+    for pt, pid, ring in m.polygons:
+        loc = to_ego_xy(ring)
+        lo, hi = loc.min(0) - centre, loc.max(0) - centre
+        if (lo > MAP_RADIUS).any() or (hi < -MAP_RADIUS).any():
+            continue
+        polys.append(loc.astype(np.float32))
+        ptypes.append(pt)
+        pids.append(pid)
+    # ---------------------------------------------------------------- checks on the expert
+    drivable = [p for p, t in zip(polys, ptypes) if t in PolygonType.DRIVABLE]
+    _check_drivable(ego_local[: LAST_CHECK_INDEX + 1], drivable)
+    fut = ego_local[FUTURE_INDICES]
+    prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
+    if bool(prof.violation.any()):
+        raise Rejected("curvature")
+    prof10 = curvature_profile(torch.from_numpy(ego_local[T0_INDEX : LAST_CHECK_INDEX + 1].astype(np.float32))[None], dt=0.1)
+    if bool(prof10.violation.any()):
+        raise Rejected("curvature")
+    # ---------------------------------------------------------------- assemble
+    route_ids = set(m.route_lane_ids)
+    kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
+    route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
+    del route_ids
+    # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
+    s_start = max(0.0, ego_run["s"][0] - 10.0) if m.ego_path is m.route else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
+    s_end = min(m.route.length, s_start + 220.0)
+    sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / 0.5)) + 1)
+    cl = to_ego_pose(m.route.at(sc))
+    agent_idx = np.flatnonzero(keep)
+    if len(agent_idx):
+        Bk = np.stack(boxes, 1)[:, agent_idx]
+        Bl = Bk.copy()
+        Bl[..., :3] = to_ego_pose(Bk[..., :3])
+        dist = np.linalg.norm(Bl[T0_INDEX, :, :2] - centre, axis=-1)
+        near_idx = np.flatnonzero(dist < MAP_RADIUS)
+        Bl = Bl[:, near_idx]
+        agent_idx = agent_idx[near_idx]
+    else:
+        Bl = np.zeros((NUM_STEPS, 0, 5))
+    agent_boxes = Bl[T0_INDEX : T0_INDEX + NUM_AGENT_STEPS].astype(np.float32)
+    vel_world = np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
+    agent_vel = (vel_world @ R.T).astype(np.float32)
+    a_types = np.array([types[i] for i in agent_idx], np.int8)
+    static = np.isin(a_types, AgentType.STATIC) | np.array([not movable[i] and (i >= len(vehicles) or vehicles[i].behaviour == "stopped") and types[i] != AgentType.PEDESTRIAN for i in agent_idx], bool)
+    agent_vel[static] = 0.0
+    ids = rng.choice(np.arange(1, 1_000_000), size=len(agent_idx), replace=False).astype(np.int64) if len(agent_idx) else np.zeros(0, np.int64)
+    v_t0 = float(ego_run["v"][T0_INDEX])
+    a_t0 = float(ego_run["a"][T0_INDEX])
+    offsets = np.cumsum([0] + [len(p) for p in polys]).astype(np.int64)
+    cmd = np.zeros(4, np.float32)
+    cmd[m.command] = 1.0
+    scene = Scene(
+        token=token,
+        log_name=log_name,
+        ego_history=ego_local[HISTORY_INDICES].astype(np.float32),
+        ego_velocity=np.array([v_t0, 0.0], np.float32),
+        ego_acceleration=np.array([a_t0, v_t0 * float(ego_run["yaw_rate"][T0_INDEX])], np.float32),
+        driving_command=cmd,
+        expert_future=fut.astype(np.float32),
+        polygon_vertices=np.concatenate(polys).astype(np.float32),
+        polygon_offsets=offsets,
+        polygon_types=np.array(ptypes, np.int8),
+        polygon_ids=np.array(pids, np.int64),
+        route_lane_ids=route_lane_ids,
+        centerline=cl.astype(np.float32),
+        agent_boxes=agent_boxes,
+        agent_valid=np.ones(agent_boxes.shape[:2], bool),
+        agent_types=a_types,
+        agent_velocity=agent_vel.reshape(-1, 2),
+        agent_ids=ids,
+        speed_limit=float(m.speed_limit),
+    )
+    scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
+    info = SceneInfo(kind=kind, command=m.command, curve_radius=float(m.curve_radius), lead=lead, tags=dict(m.tags))
+    info.tags["v_t0"] = v_t0
+    info.tags["min_future_speed"] = float(ego_run["v"][T0_INDEX : LAST_CHECK_INDEX + 1].min())
+    info.tags["min_future_accel"] = float(ego_run["a"][T0_INDEX:LAST_CHECK_INDEX].min())
+    info.tags["max_kappa_2hz"] = float(prof.max_abs_kappa.max())
+    info.tags["path_length"] = float(ego_run["s"][LAST_CHECK_INDEX] - ego_run["s"][T0_INDEX])
+    info.tags["num_agents"] = float(len(agent_idx))
+    return scene, info
+
+
+def _check_drivable(poses: np.ndarray, drivable: list[np.ndarray]) -> None:
+    """Raise Rejected("drivable") unless every footprint corner is inside some drivable polygon."""
+    if not drivable:
+        raise Rejected("drivable")
+    V = max(len(p) for p in drivable)
+    P = np.zeros((1, len(drivable), V, 2), np.float32)
+    for i, p in enumerate(drivable):
+        P[0, i, : len(p)] = p
+        P[0, i, len(p) :] = p[0]
+    corners = ego_footprint(torch.from_numpy(poses.astype(np.float32))).reshape(1, -1, 2)
+    inside = points_in_polygons(corners, torch.from_numpy(P)).any(-1)
+    if not bool(inside.all()):
+        raise Rejected("drivable")
