@@ -10,6 +10,7 @@ maths is `feax.grpo`). Evaluation (validate / test / predict) is the ILModule's,
 from __future__ import annotations
 
 import copy
+import glob
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,7 +65,8 @@ class GRPOModule(ILModule):
     Args:
         planner: the planner architecture; it must match the IL run's (same YAML block).
         il_checkpoint: path of the IL checkpoint (``feax fit --config configs/il.yaml`` writes
-            it); None starts from `planner` as built (tests, ablations).
+            ``runs/il/version_N/checkpoints/last.ckpt``); a glob pattern picks the newest match
+            (the default: the latest IL run's last.ckpt). None starts from `planner` as built.
         il_weights: which IL weights to take: "auto" (EMA when present), "ema" or "raw".
         rewards: rewards summed with their `weight`s into r (e.g. PDMSReward +
             CurvatureFeasibilityReward for FA-GRPO).
@@ -98,7 +100,7 @@ class GRPOModule(ILModule):
     def __init__(
         self,
         planner: DiffusionPlanner,
-        il_checkpoint: str | None = "runs/il/checkpoints/last.ckpt",
+        il_checkpoint: str | None = "runs/il/version_*/checkpoints/last.ckpt",
         il_weights: Literal["auto", "ema", "raw"] = "auto",
         rewards: list[Reward] | None = None,
         group_size: int = 8,
@@ -197,8 +199,9 @@ class GRPOModule(ILModule):
 
     # ------------------------------------------------------------------------------ IL weights
     def load_il_checkpoint(self, path: str | Path) -> None:
-        """Copy the IL checkpoint's planner weights into the policy and the reference."""
-        p = Path(path).expanduser()
+        """Copy the IL checkpoint's planner weights into the policy (`on_fit_start` then copies the
+        policy into the reference). `path` may be a glob pattern: the newest match is used."""
+        p = resolve_checkpoint(path)
         if not p.is_file():
             raise FileNotFoundError(
                 f"IL checkpoint {str(p)!r} not found: GRPO post-trains an imitation-learned planner, so run the IL stage "
@@ -351,6 +354,16 @@ class GRPOModule(ILModule):
             logs[f"train/time/{key}_s"] = torch.tensor(value)
         self.log_dict({k: v.detach().float() for k, v in logs.items()}, batch_size=B, sync_dist=False)
         self.log("train/reward", group.total.mean().detach(), batch_size=B, prog_bar=True, sync_dist=False)
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """`path` itself, or for a glob pattern (``*``, ``?``, ``[``) its most recently modified match
+    (the pattern itself when nothing matches, so the caller reports it as missing)."""
+    text = str(Path(path).expanduser())
+    if not any(c in text for c in "*?["):
+        return Path(text)
+    matches = [Path(m) for m in glob.glob(text)]
+    return max(matches, key=lambda m: m.stat().st_mtime) if matches else Path(text)
 
 
 def _diff_keys(expected: dict[str, Tensor], given: dict[str, Tensor]) -> tuple[list[str], list[str]]:

@@ -249,7 +249,7 @@ def il_run(tmp_path_factory):
     return work, dataset, ckpt
 
 
-@pytest.mark.parametrize("config", ["grpo.yaml", "grpo_plain.yaml"])
+@pytest.mark.parametrize("config", ["grpo.yaml", pytest.param("grpo_plain.yaml", marks=pytest.mark.slow)])
 def test_grpo_configs_fast_dev_run_after_il(il_run, config, monkeypatch):
     from feax.cli import main
 
@@ -259,6 +259,7 @@ def test_grpo_configs_fast_dev_run_after_il(il_run, config, monkeypatch):
                  "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"]) == 0
 
 
+@pytest.mark.slow
 def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch, capsys):
     from feax.cli import main
 
@@ -270,7 +271,9 @@ def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch,
 
     def table(config, ckpt):
         capsys.readouterr()
-        assert main(["test", "--config", str(CONFIGS / config), *_cli_data_args(dataset), f"--ckpt_path={ckpt}"]) == 0
+        # guidance differentiates during evaluation: no inference mode (grpo.yaml sets this itself)
+        assert main(["test", "--config", str(CONFIGS / config), *_cli_data_args(dataset), f"--ckpt_path={ckpt}",
+                     "--trainer.inference_mode=false"]) == 0
         out = capsys.readouterr().out
         return sorted({w for w in out.split() if w.startswith("test/")})
 
