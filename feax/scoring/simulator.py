@@ -185,8 +185,11 @@ def fit_profiles(ref: Tensor) -> tuple[Tensor, Tensor]:
         ref: (M, 41, 3) reference poses.
 
     Returns:
-        (M, 40) velocity profile, m/s, and (M, 40) curvature profile, 1/m.
+        (M, 40) velocity profile, m/s, and (M, 40) curvature profile, 1/m, in `ref`'s dtype
+        (always solved in float64: the 1e-10 penalty on kappa_0 vanishes in float32).
     """
+    out_dtype = ref.dtype
+    ref = ref.to(torch.float64)
     dxy = ref[:, 1:, :2] - ref[:, :-1, :2]
     th = ref[:, :-1, 2]
     dth = _atan2_wrap(ref[:, 1:, 2] - ref[:, :-1, 2])
@@ -203,7 +206,7 @@ def fit_profiles(ref: Tensor) -> tuple[Tensor, Tensor]:
     diag[:, 0] = diag[:, 0] + CURV_PENALTY[0]
     rhs = d * dth
     kappa = _solve_tridiagonal_constant_off(diag, -w, rhs)
-    return v, kappa
+    return v.to(out_dtype), kappa.to(out_dtype)
 
 
 def _solve_tridiagonal_constant_off(diag: Tensor, off: float, rhs: Tensor) -> Tensor:
