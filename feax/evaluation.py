@@ -32,10 +32,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from feax.geometry.boxes import ego_footprint
 from feax.geometry.curvature import curvature_profile
-from feax.geometry.polygons import points_in_polygons
-from feax.types import PolygonType, SceneBatch
+from feax.types import SceneBatch
 
 SUBSCORE_KEYS = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
 MAIN_TABLE = (("NC", "nc"), ("DAC", "dac"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))
@@ -99,11 +97,9 @@ def drivable_violations(batch: SceneBatch, trajectories: Tensor) -> Tensor:
     Returns:
         (B,) bool.
     """
-    B, H = trajectories.shape[:2]
-    corners = ego_footprint(trajectories.to(batch.polygons.device, torch.float64)).reshape(B, H * 4, 2)
-    drivable = batch.polygon_mask & torch.isin(batch.polygon_types, torch.tensor(PolygonType.DRIVABLE, device=batch.polygon_types.device))
-    inside = points_in_polygons(corners, batch.polygons.double(), drivable).any(-1)  # (B, 4H)
-    return ~inside.all(-1)
+    from feax.metrics.violations import drivable_violation
+
+    return drivable_violation(trajectories.to(batch.polygons.device), batch)
 
 
 def curvature_stats(trajectories: Tensor) -> tuple[Tensor, Tensor]:
@@ -265,8 +261,9 @@ def summarise(rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = 
 
     Returns:
         {"name", "num_scenes", "num_valid", "num_failed", "scores": {nc, dac, ddc, ttc, ep,
-        comfort, pdms}, "violations": {drivable_area_rate, curvature_rate, drivable_area_count,
-        curvature_count}, "speed_buckets": [{bucket, scenes, curvature_violations,
+        comfort, pdms}, "violations": {dac_zero_rate (the paper's DA violation rate, 100 - DAC),
+        dac_zero_count, drivable_area_rate (plan footprint off the drivable area), curvature_rate,
+        drivable_area_count, curvature_count}, "speed_buckets": [{bucket, scenes, curvature_violations,
         drivable_violations}], "failure_causes": {"score_zero": n, <cause>: {count, percent}}}.
     """
     valid = [r for r in rows if r.get("valid", True)]
@@ -278,6 +275,7 @@ def summarise(rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = 
 
     scores = {k: mean(k) for k in SUBSCORE_KEYS}
     n_drv = sum(bool(r["drivable_violation"]) for r in valid)
+    n_dac0 = sum(float(r["dac"]) == 0.0 for r in valid)
     n_curv = sum(bool(r["curvature_violation"]) for r in valid)
     labels = speed_bucket_labels(speed_edges)
     buckets = []
@@ -307,6 +305,8 @@ def summarise(rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = 
         "num_failed": len(rows) - n,
         "scores": scores,
         "violations": {
+            "dac_zero_rate": n_dac0 / n if n else float("nan"),
+            "dac_zero_count": n_dac0,
             "drivable_area_rate": n_drv / n if n else float("nan"),
             "curvature_rate": n_curv / n if n else float("nan"),
             "drivable_area_count": n_drv,
@@ -332,12 +332,15 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         + (f", **{summary['num_failed']} failed** (excluded from the means)" if summary["num_failed"] else "")
         + ". Scores and rates in %.",
         "",
-        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | curv. viol. |",
-        "|" + "---|" * (len(MAIN_TABLE) + 2),
-        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE) + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
+        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | off-road plan | curv. viol. |",
+        "|" + "---|" * (len(MAIN_TABLE) + 3),
+        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE)
+        + f" | {_pct(v['dac_zero_rate'])} | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
         "",
-        f"Drivable-area violations: {v['drivable_area_count']} scene(s) (a footprint corner of the plan off the drivable area); "
-        f"curvature violations: {v['curvature_count']} scene(s) (|kappa| above the adaptive bound at some plan point).",
+        f"DA viol.: {v['dac_zero_count']} scene(s) with DAC 0 (the simulated ego box leaves the drivable area; the paper's "
+        f"column, 100 - DAC). Off-road plan: {v['drivable_area_count']} scene(s) with a footprint corner of a planned pose "
+        f"off the drivable area (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the "
+        "adaptive bound at some plan point.",
         "",
         "## Violations by t0 speed",
         "",
@@ -371,8 +374,8 @@ def _pct1(p: float) -> str:
 def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> str:
     """Several runs side by side (the ablation table): one row per run.
 
-    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol., curv. viol. (all %), curvature violations per
-    speed bucket (counts), scored scenes.
+    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (DAC 0), off-road plan, curv. viol. (all %),
+    curvature violations per speed bucket (counts), scored scenes.
     """
     if not summaries:
         raise ValueError("compare: no runs")
@@ -380,11 +383,12 @@ def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str
     if len(names) != len(summaries):
         raise ValueError(f"compare: {len(names)} names for {len(summaries)} runs")
     buckets = [b["bucket"] for b in summaries[0]["speed_buckets"]]
-    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
+    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "off-road plan", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, s in zip(names, summaries):
         by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
-        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(s["violations"]["drivable_area_rate"]), _pct(s["violations"]["curvature_rate"])]
+        viol = s["violations"]
+        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(viol.get("dac_zero_rate", float("nan"))), _pct(viol["drivable_area_rate"]), _pct(viol["curvature_rate"])]
         cells += [str(by.get(b, "n/a")) for b in buckets]
         cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
         lines.append("| " + " | ".join(cells) + " |")

@@ -50,6 +50,7 @@ def recompute_from_csv(path):
     ok = [r for r in raw if r["valid"] == "1"]
     mean = {k: sum(float(r[k]) for r in ok) / len(ok) for k in ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")}
     drv = sum(r["drivable_violation"] == "1" for r in ok)
+    dac0 = sum(float(r["dac"]) == 0.0 for r in ok)
     curv = sum(r["curvature_violation"] == "1" for r in ok)
     low = [r for r in ok if float(r["t0_speed"]) < 2.0]
     high = [r for r in ok if float(r["t0_speed"]) >= 2.0]
@@ -59,7 +60,7 @@ def recompute_from_csv(path):
     both = [r for r in zero if float(r["dac"]) == 0.0 and float(r["nc"]) == 0.0]
     other = [r for r in zero if float(r["dac"]) != 0.0 and float(r["nc"]) != 0.0]
     return {
-        "n": len(raw), "valid": len(ok), "mean": mean, "drv_rate": drv / len(ok), "curv_rate": curv / len(ok),
+        "n": len(raw), "valid": len(ok), "mean": mean, "drv_rate": drv / len(ok), "dac0_rate": dac0 / len(ok), "curv_rate": curv / len(ok),
         "low": (len(low), sum(r["curvature_violation"] == "1" for r in low), sum(r["drivable_violation"] == "1" for r in low)),
         "high": (len(high), sum(r["curvature_violation"] == "1" for r in high), sum(r["drivable_violation"] == "1" for r in high)),
         "zero": len(zero), "da": len(da0), "nc": len(nc0), "both": len(both), "other": len(other),
@@ -89,6 +90,7 @@ def test_summary_equals_recomputation_from_the_csv(tmp_path):
         for k, v in ref["mean"].items():
             assert s["scores"][k] == pytest.approx(v, abs=1e-12), k
         assert s["violations"]["drivable_area_rate"] == pytest.approx(ref["drv_rate"])
+        assert s["violations"]["dac_zero_rate"] == pytest.approx(ref["dac0_rate"]) == pytest.approx(1 - ref["mean"]["dac"])
         assert s["violations"]["curvature_rate"] == pytest.approx(ref["curv_rate"])
         lo, hi = s["speed_buckets"]
         assert (lo["bucket"], lo["scenes"], lo["curvature_violations"], lo["drivable_violations"]) == ("0-2 m/s", *ref["low"])
@@ -138,12 +140,13 @@ def test_compare_puts_runs_side_by_side(tmp_path):
     b = ev.write_run(tmp_path / "b", random_rows(seed=2), name="x0", plots=False)
     md = ev.compare_markdown([ev.load_summary(tmp_path / "a"), ev.load_summary(tmp_path / "b" / "results.csv")], names=["eps", "x0"])
     lines = md.strip().splitlines()
-    assert lines[0].startswith("| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | curv. viol. | curv. 0-2 m/s | curv. >=2 m/s |")
+    assert lines[0].startswith("| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | off-road plan | curv. viol. | curv. 0-2 m/s | curv. >=2 m/s |")
     assert len(lines) == 4
     for line, s in zip(lines[2:], (a, b)):
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert cells[6] == f"{100 * s['scores']['pdms']:.2f}"
-        assert cells[9] == str(s["speed_buckets"][0]["curvature_violations"])
+        assert cells[7] == f"{100 * s['violations']['dac_zero_rate']:.2f}"
+        assert cells[10] == str(s["speed_buckets"][0]["curvature_violations"])
     with pytest.raises(FileNotFoundError, match="neither summary.json nor results.csv"):
         ev.load_summary(tmp_path)
 
