@@ -279,3 +279,33 @@ def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch,
 
     il_keys, grpo_keys = table("il.yaml", il_ckpt), table("grpo.yaml", grpo_ckpt)
     assert "test/pdms" in il_keys and il_keys == grpo_keys
+
+
+def test_rollout_guidance_option_shapes_the_chains_and_their_log_probs():
+    from feax.guidance import DrivableAreaGuidance
+
+    torch.manual_seed(0)
+    planner = DiffusionPlanner(
+        MLPDenoiser(width=32, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)],
+        guidance=[DrivableAreaGuidance(trigger="always", resolution_m=0.5)],
+    )
+    batch = collate_scenes(scene_list(2))
+    guided = module(planner=planner, rollout_guidance=True)
+    plain = module(planner=copy_of(planner), rollout_guidance=False)
+    torch.manual_seed(1)
+    g_group = guided.collect(batch)
+    torch.manual_seed(1)
+    p_group = plain.collect(batch)
+    # same noise, same weights: only the guidance correction separates the final samples
+    assert not torch.allclose(g_group.rollout.trajectories, p_group.rollout.trajectories)
+    # the stored log-probs are those of the guided transitions, and are re-evaluated as such
+    lp = guided.planner.chain_log_prob(batch, g_group.rollout.chain, guided.eta, guidance=True)
+    torch.testing.assert_close(lp, g_group.rollout.log_probs, atol=1e-5, rtol=1e-5)
+    terms = guided.compute_loss(batch, g_group)
+    assert torch.isfinite(terms["loss"])
+
+
+def copy_of(planner):
+    import copy
+
+    return copy.deepcopy(planner)
