@@ -19,6 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+
 
 @dataclass
 class RasterWindow:
@@ -78,13 +80,12 @@ class RasterWindow:
 def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0, boundary_px: float = 0.5) -> np.ndarray:
     """Signed distance to the boundary of a binary region, positive inside (OpenCV).
 
-    Uses two exact Euclidean distance transforms (cv2.DIST_MASK_PRECISE): d_in (cells from an
-    inside centre to the nearest outside centre, 1 for the outermost inside cells) and d_out
-    (the reverse). The boundary is placed `boundary_px` cells outward from the outermost inside
-    centres: SDF = (d_in - 1 + boundary_px) r inside and (boundary_px - d_out) r outside.
-    0.5 suits a mask of "centre inside the region"; 0.0 suits a mask that also marks cells up
-    to half a cell outside the region, as `cv2.fillPoly` does. The window border is not a
-    boundary.
+    One exact Euclidean distance transform (cv2.DIST_MASK_PRECISE) to the region's boundary
+    cells (inside cells with an outside 4-neighbour); the boundary itself is placed
+    `boundary_px` cells outward from those centres: SDF = (u + boundary_px) r inside and
+    (boundary_px - u) r outside, u the distance in cells. 0.5 suits a mask of "centre inside
+    the region"; 0.0 suits a mask that also marks cells up to half a cell outside the region,
+    as `cv2.fillPoly` does. The window border is not a boundary.
 
     Args:
         mask: (H, W) bool or {0, 1}: True inside the region.
@@ -100,14 +101,19 @@ def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0,
     inside = np.ascontiguousarray(mask, dtype=np.uint8)
     if inside.ndim != 2:
         raise ValueError(f"signed_distance expects a 2-D mask, got shape {inside.shape}")
+    inside = np.minimum(inside, 1, out=inside) if inside.max(initial=0) > 1 else inside
     if not inside.any():
         return np.full(inside.shape, -clip_m, np.float32)
-    if inside.all():
+    # erosion's default border is "inside", so the window edge makes no boundary cells
+    interior = cv2.erode(inside, _CROSS)
+    not_boundary = (1 - (inside - interior)).astype(np.uint8)  # 0 on boundary cells
+    if not_boundary.all():
         return np.full(inside.shape, clip_m, np.float32)
-    d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # px to nearest outside centre
-    d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    sdf = np.where(inside > 0, d_in - 1.0 + boundary_px, boundary_px - d_out) * np.float32(resolution_m)
-    return np.clip(sdf, -clip_m, clip_m).astype(np.float32, copy=False)
+    u = cv2.distanceTransform(not_boundary, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # cells to the nearest boundary centre
+    sign = inside.astype(np.float32) * 2.0 - 1.0
+    sdf = cv2.multiply(u + np.float32(boundary_px) * sign, sign) if boundary_px else cv2.multiply(u, sign)
+    sdf *= np.float32(resolution_m)
+    return np.clip(sdf, -clip_m, clip_m, out=sdf)
 
 
 def sample_grid(values: Tensor, points: Tensor, window: RasterWindow, outside_value: float = -10.0) -> Tensor:
