@@ -54,7 +54,7 @@ def build_planner(config: Path):
     parser.add_argument("--planner", type=DiffusionPlanner)
     ns = parser.parse_object({"planner": planner_cfg})
     bev = cfg.get("data", {}).get("init_args", {}).get("bev")
-    return parser.instantiate_classes(ns).planner, bev
+    return parser.instantiate(ns).planner, bev
 
 
 def main() -> None:
@@ -127,6 +127,9 @@ def main() -> None:
     gen = lambda: torch.Generator(device=dev).manual_seed(0)  # noqa: E731
     t_plain = timer(lambda: planner.sample(batch, G, generator=gen(), guidance=False), max(3, args.repeats // 2), dev)
     t_guided = timer(lambda: planner.sample(batch, G, generator=gen(), guidance=True), max(3, args.repeats // 2), dev)
+    # the SDF precomputed off the critical path (e.g. by data-loader workers into extras["sdf"])
+    pre = batch.replace(extras={**batch.extras, "sdf": drivable_sdf_batch(batch, SDF_WINDOW)})
+    t_pre = timer(lambda: planner.sample(pre, G, generator=gen(), guidance=True), max(3, args.repeats // 2), dev)
     K = planner.guidance_schedule.num_guided_steps
 
     dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({args.threads} thread)"
@@ -140,11 +143,13 @@ def main() -> None:
         (f"regulariser fwd+bwd, training step (B = {B})", t_reg),
         ("planner.sample, no guidance", t_plain),
         (f"planner.sample, guidance on last {K} steps", t_guided),
+        ("  same, SDF precomputed in extras['sdf']", t_pre),
     ]
     for name, ms in rows:
         print(f"{name:<46}{ms:>10.3f}{ms / t_den:>16.3f}")
     share = (t_sdf_batch + K * t_guide) / t_plain
     print(f"SDF + {K} guided steps as a share of the unguided planner call: {100 * share:.1f} %  (measured overhead of the guided call: {100 * (t_guided - t_plain) / t_plain:.1f} %)")
+    print(f"{K} guided steps alone (SDF precomputed): {100 * K * t_guide / t_plain:.1f} %  (measured: {100 * (t_pre - t_plain) / t_plain:.1f} %)")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ arrays are (rows, cols) with row i at y = y_min + i r (left) and column j at x =
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -175,13 +177,15 @@ def drivable_sdf(scene: Scene, window: RasterWindow | None = None, clip_m: float
     return _sdf_from_polygons(scene.polygons(PolygonType.DRIVABLE), window, clip_m)
 
 
-def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = _CLIP_M) -> Tensor:
+def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = _CLIP_M, workers: int | None = None) -> Tensor:
     """The drivable SDF of every scene of a batch (built on the CPU with OpenCV).
 
     Args:
         batch: B scenes (uses polygons, polygon_num_vertices, polygon_types).
         window: raster window (default: the paper's).
         clip_m: clip to [-clip_m, clip_m].
+        workers: threads building scenes in parallel (OpenCV releases the GIL); default
+            min(B, cpu count, 8), 1 builds in the calling thread.
 
     Returns:
         (B, H, W) float32 on `batch.device`.
@@ -192,9 +196,18 @@ def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, cl
     types = batch.polygon_types.cpu().numpy()
     drivable = np.isin(types, PolygonType.DRIVABLE) & batch.polygon_mask.cpu().numpy()
     out = np.empty((len(batch), *window.shape), np.float32)
-    for b in range(len(batch)):
+
+    def build(b: int) -> None:
         rings = [polys[b, p, : counts[b, p]] for p in np.flatnonzero(drivable[b])]
         out[b] = _sdf_from_polygons(rings, window, clip_m)
+
+    n = min(len(batch), os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
+    if n > 1 and len(batch) > 1:
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(build, range(len(batch))))
+    else:
+        for b in range(len(batch)):
+            build(b)
     return torch.from_numpy(out).to(batch.device)
 
 

@@ -136,14 +136,20 @@ def sample_grid(values: Tensor, points: Tensor, window: RasterWindow, outside_va
     if tuple(values.shape[-2:]) != window.shape:
         raise ValueError(f"raster shape {tuple(values.shape[-2:])} does not match the window's {window.shape}")
     with torch.autocast(device_type=points.device.type, enabled=False):
-        v = values.float() - outside_value
+        v = values if values.dtype == torch.float32 else values.float()
         p = points.float()
         # align_corners=True: -1 / +1 are the first / last cell centres, as in RasterWindow
         u = 2.0 * (p[..., 0] - window.x_min) / (window.x_max - window.x_min) - 1.0
         w = 2.0 * (p[..., 1] - window.y_min) / (window.y_max - window.y_min) - 1.0
         grid = torch.stack([u, w], -1).unsqueeze(2)  # (B, M, 1, 2)
-        out = F.grid_sample(v.unsqueeze(1), grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-        return out[:, 0, :, 0] + outside_value
+        inner = F.grid_sample(v.unsqueeze(1), grid, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0, :, 0]
+        # the bilinear weight that fell on real cells (zero padding dropped the rest), so that
+        # beyond the window the value blends to outside_value without shifting the whole raster
+        fx = (p[..., 0] - window.x_min) / window.resolution_m
+        fy = (p[..., 1] - window.y_min) / window.resolution_m
+        wx = torch.clamp(torch.minimum(fx + 1.0, window.width - fx), 0.0, 1.0)
+        wy = torch.clamp(torch.minimum(fy + 1.0, window.height - fy), 0.0, 1.0)
+        return inner + outside_value * (1.0 - wx * wy)
 
 
 def window_contains(points: Tensor, window: RasterWindow) -> Tensor:

@@ -28,7 +28,8 @@ class DrivableAreaGuidance(GuidanceOperator):
 
     The SDF comes from `batch.extras["sdf"]` when the datamodule supplies one on this window,
     otherwise it is built with OpenCV from the batch's polygons on the first call and cached
-    in `context.cache["DrivableAreaGuidance/sdf"]` for the rest of the sampling call.
+    in `context.cache[self.cache_key]` for the rest of the sampling call (the key names the
+    window, so operators on different windows never share an SDF).
 
     Args:
         weight: multiplier of the cost when operators are summed.
@@ -69,9 +70,14 @@ class DrivableAreaGuidance(GuidanceOperator):
         self.clip_m = float(clip_m)
 
     # ---------------------------------------------------------------------------------- SDF
+    @property
+    def cache_key(self) -> str:
+        w = self.window
+        return f"{type(self).__name__}/sdf/{w.x_min:g},{w.x_max:g},{w.y_min:g},{w.y_max:g},{w.resolution_m:g},clip{self.clip_m:g}"
+
     def sdf(self, context: GuidanceContext) -> Tensor:
         """(B, H, W) drivable SDF of the context's scenes, metres (cached per sampling call)."""
-        key = f"{type(self).__name__}/sdf"
+        key = self.cache_key
         cached = context.cache.get(key)
         if cached is None:
             extra = context.batch.extras.get("sdf")

@@ -73,7 +73,7 @@ def test_off_road_plan_is_brought_inside_within_the_default_schedule(road):
     # the correction is lateral: progress along x is untouched, headings barely change
     torch.testing.assert_close(after_plan[0, :, 0], plan[0, :, 0], atol=1e-4, rtol=0)
     assert (after_plan[0, :, 2] - plan[0, :, 2]).abs().max() < 0.02
-    assert "DrivableAreaGuidance/sdf" in ctx.cache
+    assert op.cache_key in ctx.cache and op.cache_key.startswith("DrivableAreaGuidance/sdf")
 
 
 @pytest.mark.parametrize("trigger", ["near_boundary", "off_road"])
@@ -118,9 +118,11 @@ def test_uses_a_supplied_sdf_and_builds_once(road):
     ctx = GuidanceContext(batch, torch.zeros(1, dtype=torch.long))
     d = op.corner_distances(straight_plan()[None], ctx)
     torch.testing.assert_close(d, torch.full_like(d, 1.3))
-    first = ctx.cache["DrivableAreaGuidance/sdf"]
+    first = ctx.cache[op.cache_key]
     op.cost(straight_plan()[None], ctx)
-    assert ctx.cache["DrivableAreaGuidance/sdf"] is first
+    assert ctx.cache[op.cache_key] is first
+    other = DrivableAreaGuidance(x_min=0.0, x_max=40.0, resolution_m=0.5)
+    assert other.cache_key != op.cache_key
 
 
 def test_samples_read_their_own_scene():
