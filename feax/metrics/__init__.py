@@ -1,2 +1,3 @@
 """metrics: torchmetrics classes (PDMS subscores, violation rates); maths in functional helpers."""
 from feax.metrics.violations import CurvatureViolationRate, DrivableAreaViolationRate, ViolationsBySpeed  # noqa: F401
+from feax.metrics.pdms import PDMSFailureCauses, PDMSMetrics  # noqa: F401

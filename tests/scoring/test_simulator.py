@@ -1,5 +1,7 @@
 """The batched simulation against the plain single-trajectory numpy transcription of pdms.md 3-4."""
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +17,10 @@ from feax.scoring.simulator import (
     unwrap,
     velocity_fit_matrices,
 )
-from tests.scoring import reference_impl as R
+sys.path.insert(0, str(Path(__file__).parent))  # --import-mode=importlib adds no test folders
+import reference_impl as R  # noqa: E402
 
-DATA = "tests/data/pdms-conformance"
+DATA = Path(__file__).resolve().parents[1] / "data" / "pdms-conformance"
 
 
 def _trajectories(seed=0):
