@@ -40,6 +40,24 @@ def timer(fn, repeats: int, device: torch.device, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
+def interleaved(fns, repeats: int, device: torch.device, warmup: int = 2) -> list[float]:
+    """Median ms of each fn, run round-robin so that load changes hit all of them alike."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t0 = time.perf_counter()
+            fn()
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times[i].append((time.perf_counter() - t0) * 1e3)
+    return [statistics.median(t) for t in times]
+
+
 def build_planner(config: Path):
     """The DiffusionPlanner of a LightningCLI config (normalisation forced to the NAVSIM constants)."""
     from jsonargparse import ArgumentParser
@@ -125,11 +143,17 @@ def main() -> None:
 
     # ---------------------------------------------------------------- whole planner call
     gen = lambda: torch.Generator(device=dev).manual_seed(0)  # noqa: E731
-    t_plain = timer(lambda: planner.sample(batch, G, generator=gen(), guidance=False), max(3, args.repeats // 2), dev)
-    t_guided = timer(lambda: planner.sample(batch, G, generator=gen(), guidance=True), max(3, args.repeats // 2), dev)
     # the SDF precomputed off the critical path (e.g. by data-loader workers into extras["sdf"])
     pre = batch.replace(extras={**batch.extras, "sdf": drivable_sdf_batch(batch, SDF_WINDOW)})
-    t_pre = timer(lambda: planner.sample(pre, G, generator=gen(), guidance=True), max(3, args.repeats // 2), dev)
+    t_plain, t_guided, t_pre = interleaved(
+        [
+            lambda: planner.sample(batch, G, generator=gen(), guidance=False),
+            lambda: planner.sample(batch, G, generator=gen(), guidance=True),
+            lambda: planner.sample(pre, G, generator=gen(), guidance=True),
+        ],
+        max(3, args.repeats // 2),
+        dev,
+    )
     K = planner.guidance_schedule.num_guided_steps
 
     dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({args.threads} thread)"

@@ -98,10 +98,10 @@ def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0,
     """
     import cv2
 
-    inside = np.ascontiguousarray(mask, dtype=np.uint8)
-    if inside.ndim != 2:
-        raise ValueError(f"signed_distance expects a 2-D mask, got shape {inside.shape}")
-    inside = np.minimum(inside, 1, out=inside) if inside.max(initial=0) > 1 else inside
+    mask = np.asarray(mask)
+    if mask.ndim != 2:
+        raise ValueError(f"signed_distance expects a 2-D mask, got shape {mask.shape}")
+    inside = (mask != 0).astype(np.uint8)
     if not inside.any():
         return np.full(inside.shape, -clip_m, np.float32)
     # erosion's default border is "inside", so the window edge makes no boundary cells
