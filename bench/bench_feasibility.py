@@ -124,6 +124,9 @@ def main() -> None:
     t_sdf_scene = timer(lambda: drivable_sdf(scenes[0], SDF_WINDOW), args.repeats, dev)
     t_sdf_batch = timer(lambda: drivable_sdf_batch(batch, SDF_WINDOW), max(3, args.repeats // 4), dev, warmup=1)
 
+    # ---------------------------------------------------------------- BEV raster (per training sample)
+    t_bev = timer(lambda: bev_raster(scenes[1 % len(scenes)], raster), args.repeats, dev)
+
     # ---------------------------------------------------------------- guidance per guided step
     op = DrivableAreaGuidance(trigger="always").to(dev)  # every sample guided: the worst case
     ctx = GuidanceContext(batch, torch.arange(B, device=dev).repeat_interleave(G))
@@ -163,6 +166,7 @@ def main() -> None:
         ("denoiser forward, B*G rows (baseline)", t_den),
         ("SDF build, one scene (301 x 451)", t_sdf_scene),
         (f"SDF build, batch of {B} scenes", t_sdf_batch),
+        (f"BEV raster, one scene {tuple(raster.shape)}", t_bev),
         ("guidance, one guided DDIM step (B*G rows)", t_guide),
         (f"regulariser fwd+bwd, training step (B = {B})", t_reg),
         ("planner.sample, no guidance", t_plain),

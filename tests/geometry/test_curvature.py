@@ -184,3 +184,17 @@ def test_matches_a_plain_numpy_reference_on_random_trajectories():
         np.testing.assert_allclose(p.speed.numpy(), v_ref, rtol=1e-5)
         np.testing.assert_allclose(p.bound.numpy(), b_ref, rtol=1e-5)
         assert bool(p.violation) == bool((np.abs(k_ref) > b_ref).any())
+
+
+def test_rigid_motions_keep_curvature_and_a_mirror_flips_its_sign():
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        xy = torch.tensor(np.cumsum(rng.normal([3.0, 0.0], [1.0, 1.0], size=(8, 2)), 0))
+        ang, shift = rng.uniform(-math.pi, math.pi), torch.tensor(rng.normal(0, 20, 2))
+        rot = torch.tensor([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]], dtype=torch.float64)
+        base = curvature_profile(xy)
+        moved = curvature_profile(xy @ rot.T + shift)
+        mirrored = curvature_profile(xy * torch.tensor([1.0, -1.0], dtype=torch.float64))
+        torch.testing.assert_close(moved.kappa, base.kappa, rtol=1e-6, atol=1e-9)
+        torch.testing.assert_close(moved.speed, base.speed, rtol=1e-6, atol=1e-9)
+        torch.testing.assert_close(mirrored.kappa, -base.kappa, rtol=1e-6, atol=1e-9)
