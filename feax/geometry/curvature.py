@@ -23,7 +23,7 @@ EPS_KAPPA = 1e-6  # stabiliser of the curvature denominator
 
 @dataclass
 class CurvatureProfile:
-    """Per-point curvature, speed and adaptive bound of a batch of trajectories (fp32).
+    """Per-point curvature, speed and adaptive bound of a batch of trajectories (fp32 or fp64).
 
     Attributes:
         kappa: (..., H) signed curvature, 1/m (0 at the two end points of the profile).
@@ -121,8 +121,8 @@ def curvature_profile(
     / max(x'^2 + y'^2, eps_kappa)^1.5, 0 at the end points; speed v_i = mean of the two adjacent
     increments / dt, 0 at the end points; bound min(kappa_geo, a_lat_max / (v^2 + eps_v)).
 
-    Always computed in fp32 (autocast disabled). Gradients are finite for degenerate input
-    (coincident points, a stationary trajectory).
+    Computed in fp32 with autocast disabled (fp64 input stays fp64). Gradients are finite for
+    degenerate input (coincident points, a stationary trajectory).
 
     Args:
         xy: (..., H, 2) positions in metres (extra trailing pose dims, e.g. heading, are
@@ -147,7 +147,8 @@ def curvature_profile(
     if dt <= 0:
         raise ValueError(f"dt must be positive, got {dt}")
     with torch.autocast(device_type=xy.device.type, enabled=False):
-        p = xy[..., :2].float()
+        # fp32 at least (fp16 / bf16 inputs are promoted), fp64 kept
+        p = xy[..., :2].double() if xy.dtype == torch.float64 else xy[..., :2].float()
         if include_current_pose:
             origin = torch.zeros_like(p[..., :1, :])
             p = torch.cat([origin, p], -2)
