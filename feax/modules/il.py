@@ -83,7 +83,15 @@ class ILModule(pl.LightningModule):
     @staticmethod
     def _make_metrics(prefix: str) -> MetricCollection:
         """Evaluation metrics, each updated with (trajectories (B, H, 3) metres, batch)."""
-        metrics: dict[str, Any] = {"planning": PlanningScore(), "displacement": DisplacementError()}
+        from feax.metrics.violations import CurvatureViolationRate, DrivableAreaViolationRate
+
+        metrics: dict[str, Any] = {
+            "planning": PlanningScore(),
+            "da_violation_rate": DrivableAreaViolationRate(),
+            "curvature_violation_rate": CurvatureViolationRate(),
+            "by_speed": ViolationCountsBySpeed(),
+            "displacement": DisplacementError(),
+        }
         return MetricCollection(metrics, prefix=prefix, compute_groups=False)
 
     @property
@@ -169,12 +177,10 @@ class ILModule(pl.LightningModule):
 
 
 class PlanningScore(Metric):
-    """Mean PDMS and subscores (NAVSIM v1, `feax.scoring.PDMScorer`) and feasibility violation rates.
+    """Mean PDMS and subscores of one plan per scene (NAVSIM v1, `feax.scoring.PDMScorer`).
 
-    compute() returns {"pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"} (means over scenes,
-    in [0, 1]) and "da_violation_rate" (share of scenes whose DAC is 0: the ego box leaves the
-    drivable area) and "curvature_violation_rate" (share of plans with some |kappa_i| above the
-    adaptive bound, `feax.geometry.curvature`).
+    compute() returns {"pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"}: means over scenes, in
+    [0, 1] (the paper's "DA viol." is 1 - dac).
 
     Args:
         scorer_dtype: "float64" (reference precision) or "float32".
@@ -182,7 +188,7 @@ class PlanningScore(Metric):
 
     higher_is_better = True
     full_state_update = False
-    NAMES = ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort", "da_violation_rate", "curvature_violation_rate")
+    NAMES = ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort")
 
     def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -195,19 +201,54 @@ class PlanningScore(Metric):
 
     def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
         """trajectories: (B, H, 3) one plan per scene, metres / radians."""
-        from feax.geometry.curvature import curvature_profile
-
         res = self.scorer.score(batch, trajectories[:, None].detach())
-        for name in ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"):
+        for name in self.NAMES:
             setattr(self, name, getattr(self, name) + getattr(res, name)[:, 0].double().sum().to(self.count.device))
-        self.da_violation_rate += (res.dac[:, 0] == 0).double().sum().to(self.count.device)
-        prof = curvature_profile(trajectories.detach().float())
-        self.curvature_violation_rate += prof.violation.double().sum().to(self.count.device)
         self.count += trajectories.shape[0]
 
     def compute(self) -> dict[str, Tensor]:
         n = self.count.clamp(min=1)
         return {name: (getattr(self, name) / n).float() for name in self.NAMES}
+
+
+def _violations_by_speed_base():
+    from feax.metrics.violations import ViolationsBySpeed
+
+    return ViolationsBySpeed
+
+
+class ViolationCountsBySpeed(Metric):
+    """Curvature / drivable-area violation rates per t0 ego-speed bucket (0-2 and >= 2 m/s), as scalars.
+
+    Wraps `feax.metrics.violations.ViolationsBySpeed`; compute() returns e.g.
+    {"curvature_violation_rate_0-2mps", "curvature_violation_rate_ge2mps", "drivable_violation_rate_0-2mps",
+    ..., "plans_0-2mps", "plans_ge2mps"}.
+    """
+
+    higher_is_better = False
+    full_state_update = False
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.inner = _violations_by_speed_base()()
+
+    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
+        self.inner.update(trajectories, batch)
+
+    def compute(self) -> dict[str, Tensor]:
+        counts = self.inner.compute()
+        out: dict[str, Tensor] = {}
+        for i, name in enumerate(self.inner.bucket_names):
+            tag = name.replace(" m/s", "mps").replace(">=", "ge")
+            n = counts["plans"][i].clamp(min=1).float()
+            out[f"curvature_violation_rate_{tag}"] = counts["curvature"][i].float() / n
+            out[f"drivable_violation_rate_{tag}"] = counts["drivable"][i].float() / n
+            out[f"plans_{tag}"] = counts["plans"][i].float()
+        return out
+
+    def reset(self) -> None:
+        super().reset()
+        self.inner.reset()
 
 
 class DisplacementError(Metric):

@@ -66,9 +66,15 @@ def test_planning_score_expert_vs_off_road():
     m.update(plans, batch)
     out = m.compute()
     assert out["dac"].item() == pytest.approx(0.5)
-    assert out["da_violation_rate"].item() == pytest.approx(0.5)
-    assert 0 <= out["pdms"].item() <= 0.5 + 1e-6
-    assert out["curvature_violation_rate"].item() == pytest.approx(0.0)  # both are gentle curves at 8 m/s
+    assert out["nc"].item() == pytest.approx(1.0)  # nothing to hit
+    assert 0 <= out["pdms"].item() <= 0.5 + 1e-6  # DAC 0 zeroes the swerving plan's PDMS
+    # the module's full collection: the exact footprint test agrees, and both plans are gentle curves at 8 m/s
+    coll = tiny_module().val_metrics
+    coll.update(plans, batch)
+    full = coll.compute()
+    assert full["val/da_violation_rate"].item() == pytest.approx(0.5)
+    assert full["val/curvature_violation_rate"].item() == pytest.approx(0.0)
+    assert full["val/plans_ge2mps"].item() == 2 and full["val/drivable_violation_rate_ge2mps"].item() == pytest.approx(0.5)
 
 
 def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_path):
