@@ -332,15 +332,14 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         + (f", **{summary['num_failed']} failed** (excluded from the means)" if summary["num_failed"] else "")
         + ". Scores and rates in %.",
         "",
-        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | off-road plan | curv. viol. |",
-        "|" + "---|" * (len(MAIN_TABLE) + 3),
-        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE)
-        + f" | {_pct(v['dac_zero_rate'])} | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
+        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | curv. viol. |",
+        "|" + "---|" * (len(MAIN_TABLE) + 2),
+        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE) + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
         "",
-        f"DA viol.: {v['dac_zero_count']} scene(s) with DAC 0 (the simulated ego box leaves the drivable area; the paper's "
-        f"column, 100 - DAC). Off-road plan: {v['drivable_area_count']} scene(s) with a footprint corner of a planned pose "
-        f"off the drivable area (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the "
-        "adaptive bound at some plan point.",
+        f"DA viol.: {v['drivable_area_count']} scene(s) whose plan puts a footprint corner off the drivable area at some "
+        f"planned pose (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the adaptive "
+        f"bound at some plan point. DAC 0 after simulation: {v['dac_zero_count']} scene(s) (the paper's DA column equals "
+        "100 - DAC).",
         "",
         "## Violations by t0 speed",
         "",
@@ -374,8 +373,8 @@ def _pct1(p: float) -> str:
 def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> str:
     """Several runs side by side (the ablation table): one row per run.
 
-    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (DAC 0), off-road plan, curv. viol. (all %),
-    curvature violations per speed bucket (counts), scored scenes.
+    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (plan off the drivable area), curv. viol. (all
+    %), curvature violations per speed bucket (counts), scored scenes.
     """
     if not summaries:
         raise ValueError("compare: no runs")
@@ -383,12 +382,12 @@ def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str
     if len(names) != len(summaries):
         raise ValueError(f"compare: {len(names)} names for {len(summaries)} runs")
     buckets = [b["bucket"] for b in summaries[0]["speed_buckets"]]
-    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "off-road plan", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
+    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, s in zip(names, summaries):
         by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
         viol = s["violations"]
-        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(viol.get("dac_zero_rate", float("nan"))), _pct(viol["drivable_area_rate"]), _pct(viol["curvature_rate"])]
+        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(viol["drivable_area_rate"]), _pct(viol["curvature_rate"])]
         cells += [str(by.get(b, "n/a")) for b in buckets]
         cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
         lines.append("| " + " | ".join(cells) + " |")

@@ -140,13 +140,13 @@ def test_compare_puts_runs_side_by_side(tmp_path):
     b = ev.write_run(tmp_path / "b", random_rows(seed=2), name="x0", plots=False)
     md = ev.compare_markdown([ev.load_summary(tmp_path / "a"), ev.load_summary(tmp_path / "b" / "results.csv")], names=["eps", "x0"])
     lines = md.strip().splitlines()
-    assert lines[0].startswith("| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | off-road plan | curv. viol. | curv. 0-2 m/s | curv. >=2 m/s |")
+    assert lines[0].startswith("| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | curv. viol. | curv. 0-2 m/s | curv. >=2 m/s |")
     assert len(lines) == 4
     for line, s in zip(lines[2:], (a, b)):
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert cells[6] == f"{100 * s['scores']['pdms']:.2f}"
-        assert cells[7] == f"{100 * s['violations']['dac_zero_rate']:.2f}"
-        assert cells[10] == str(s["speed_buckets"][0]["curvature_violations"])
+        assert cells[7] == f"{100 * s['violations']['drivable_area_rate']:.2f}"
+        assert cells[9] == str(s["speed_buckets"][0]["curvature_violations"])
     with pytest.raises(FileNotFoundError, match="neither summary.json nor results.csv"):
         ev.load_summary(tmp_path)
 
