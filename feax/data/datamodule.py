@@ -135,7 +135,16 @@ class SceneDataset(Dataset):
 def collate(items: Sequence[tuple[Scene, dict[str, np.ndarray]]]) -> SceneBatch:
     """Collate (scene, extras) items into a `SceneBatch` (extras stacked into ``batch.extras``)."""
     scenes = [s for s, _ in items]
-    extras = [e for _, e in items]
+    extras = [dict(e) for _, e in items]
+    if any(extras):
+        # ragged leading dims (e.g. VLM feature tokens S per scene) are zero-padded; masks pad False
+        for key in extras[0]:
+            shapes = {np.shape(e[key]) for e in extras}
+            if len(shapes) > 1 and len({sh[1:] for sh in shapes}) == 1:
+                n = max(sh[0] for sh in shapes)
+                for e in extras:
+                    a = np.asarray(e[key])
+                    e[key] = np.concatenate([a, np.zeros((n - a.shape[0],) + a.shape[1:], a.dtype)], 0)
     return collate_scenes(scenes, extras if any(extras) else None)
 
 
@@ -181,6 +190,8 @@ class SceneDataModule(pl.LightningDataModule):
         train_size, val_size, test_size, test_hard_size: scenes per split when generating.
         seed: master seed of the generation (same seed, same bytes).
         shard_size: scenes per shard file when generating.
+        reference_splits: splits that get PDM-Closed references at generation (default: val,
+            test, test-hard; the scorer computes missing ones on the fly).
         batch_size: scenes per batch (all loaders).
         eval_batch_size: batch size of val/test/predict loaders (default: `batch_size`).
         num_workers: DataLoader worker processes.
@@ -207,6 +218,7 @@ class SceneDataModule(pl.LightningDataModule):
         test_hard_size: int = 500,
         seed: int = 0,
         shard_size: int = 250,
+        reference_splits: list[str] | None = None,
         batch_size: int = 32,
         eval_batch_size: int | None = None,
         num_workers: int = 0,
@@ -231,6 +243,7 @@ class SceneDataModule(pl.LightningDataModule):
         self.sizes = {"train": train_size, "val": val_size, "test": test_size, "test-hard": test_hard_size}
         self.seed = seed
         self.shard_size = shard_size
+        self.reference_splits = reference_splits
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers = num_workers
@@ -262,9 +275,11 @@ class SceneDataModule(pl.LightningDataModule):
                     f"no dataset at {self.root} (expected a manifest.json or a {self.splits['fit']}/ folder of scene "
                     f"files); set data.init_args.generate: true or run `feax generate --out {self.root}`"
                 )
-            from feax.data.synthetic.generate import generate_dataset
+            from feax.data.synthetic.generate import DEFAULT_REFERENCE_SPLITS, generate_dataset
 
-            generate_dataset(self.root, self.sizes, seed=self.seed, shard_size=self.shard_size, progress=True)
+            refs = DEFAULT_REFERENCE_SPLITS if self.reference_splits is None else self.reference_splits
+            sizes = {k: v for k, v in self.sizes.items() if v > 0}
+            generate_dataset(self.root, sizes, seed=self.seed, shard_size=self.shard_size, progress=True, reference_splits=[r for r in refs if r in sizes])
         if read_stats(self.root) is None:
             self._compute_stats()
 

@@ -100,8 +100,9 @@ def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_s
     return scenes, drafts, reasons
 
 
-def add_reference(scenes: list[Scene], batch: int = 64) -> None:
-    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, batched."""
+def add_reference(scenes: list[Scene], batch: int = 1) -> None:
+    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place (one scene at a time: padding a
+    batch to its largest scene made PDM-Closed slower per scene, measured 0.32 s at 1 vs 0.72 s at 32)."""
     from feax.scoring.pdm_closed import pdm_closed_trajectory
 
     for i in range(0, len(scenes), batch):

@@ -39,8 +39,8 @@ class MapRanges:
 TRAIN_RANGES = MapRanges()
 # held out: tighter turns, narrower lanes, denser traffic (outside the training ranges)
 HARD_RANGES = MapRanges(
-    lane_width=(2.8, 3.1),
-    narrow_lane_width=(2.75, 2.9),
+    lane_width=(2.75, 2.9),
+    narrow_lane_width=(2.7, 2.85),
     curve_radius=(16.0, 22.0),
     tight_curve_fraction=1.0,
     right_turn_radius=(6.2, 7.0),
@@ -219,7 +219,7 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
         segs = [(pre, 0.0), (R * ang, sign / R), (80.0, 0.0)]
         m.curve_radius = R
         smooth = min(12.0, 0.15 * R)
-    elif kind == "narrow" and rng.random() < 0.5:
+    elif kind == "narrow" and rng.random() < 0.3:
         R = float(rng.uniform(40.0, 150.0))
         sign = 1.0 if rng.random() < 0.5 else -1.0
         segs = [(pre, 0.0), (R * 0.6, sign / R), (60.0, 0.0)]
@@ -297,7 +297,7 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
         n_park = int(rng.integers(3, 9))
         s_slots = np.sort(rng.uniform(pre - 20.0, pre + 90.0, n_park))
         for sp in s_slots:
-            lat = road_right - parking_strip / 2 + float(rng.uniform(-0.15, 0.1))
+            lat = road_right - parking_strip / 2 - float(rng.uniform(0.0, 0.2))
             p = axis.at(sp)
             n = np.array([-math.sin(p[2]), math.cos(p[2])])
             xy = p[:2] + n * lat
@@ -417,7 +417,10 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
     # the ego approaches from one arm and leaves by another
     a_in = float(rng.choice(arms))
     outs = [a for a in arms if a != a_in]
-    a_out = float(rng.choice(outs))
+    # turns are where planners leave the road: 80 % of the drawn movements turn
+    straight_out = [a for a in outs if abs(((a - a_in) % (2 * math.pi)) - math.pi) < 1e-6]
+    w_out = np.array([0.2 if a in straight_out else 0.8 for a in outs])
+    a_out = float(outs[int(rng.choice(len(outs), p=w_out / w_out.sum()))])
     ids, paths, cmd = moves[(a_in, a_out)]
     ji, jo, conn = paths[int(rng.integers(0, len(paths)))]
     m.command = cmd
@@ -426,7 +429,7 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
     m.route_lane_ids = [i for j in lanes[a_in]["bwd"] for i in j] + ids + [i for j in lanes[a_out]["fwd"] for i in j]
     m.curve_radius = R_right if cmd == RIGHT else (S + 0.5 * w if cmd == LEFT else math.inf)
     L_in = incoming(a_in, ji).length
-    m.ego_s0 = (L_in - 30.0, L_in + 0.6 * conn.length)
+    m.ego_s0 = (L_in - 30.0, L_in + 0.6 * conn.length) if cmd == STRAIGHT else (L_in - 14.0, L_in + 0.5 * conn.length)
     m.tags.update(lane_width=w, n_fwd=n, turn_radius=m.curve_radius, mouth_s=L_in, conn_len=conn.length)
     m.streams.append(Stream(m.route, speed, "ego"))
     # other traffic: through and turning movements from the other arms, oncoming first
@@ -464,7 +467,7 @@ def build_carpark(rng: np.random.Generator, r: MapRanges) -> SceneMap:
                      [Xc + aisle / 2 + bay, y_ext], [Xc - aisle / 2 - bay, y_ext], [Xc - aisle / 2 - bay, half], [x0, half]])
     m.add(PolygonType.CARPARK_AREA, ring)
     m.speed_limit = float(rng.uniform(3.0, 5.5))
-    turn = int(rng.choice([LEFT, RIGHT, STRAIGHT], p=[0.42, 0.42, 0.16]))
+    turn = int(rng.choice([LEFT, RIGHT, STRAIGHT], p=[0.45, 0.45, 0.1]))
     main = Path.from_curvature((x0, 0.0, 0.0), [(x1 - x0, 0.0)])
     idx = boundary_indices(main, 0.0, main.length)
     main_id = m.add(PolygonType.LANE, strip_polygon(main, idx, -aisle / 2, aisle / 2))
@@ -503,7 +506,7 @@ def build_carpark(rng: np.random.Generator, r: MapRanges) -> SceneMap:
             for sy in (-1.0, 1.0):
                 if rng.random() < 0.7:
                     m.parking.append((float(Xc + side * (aisle / 2 + bay / 2 + rng.normal(0, 0.1))), float(sy * y), float(rng.normal(0, 0.04))))
-    m.ego_s0 = (max(5.0, m.tags.get("turn_s", 40.0) - 14.0), m.tags.get("turn_s", 40.0) + 2.0)
+    m.ego_s0 = (max(5.0, m.tags.get("turn_s", 40.0) - 9.0), m.tags.get("turn_s", 40.0) + 2.0)
     m.crossings.append((m.tags.get("turn_s", 40.0) - 6.0, aisle / 2 + 0.5))
     m.tags.update(aisle=aisle, turn_radius=m.curve_radius)
     return m

@@ -60,6 +60,7 @@ class SceneInfo:
     curve_radius: float
     lead: str
     tags: dict[str, float] = field(default_factory=dict)
+    expert_10hz: np.ndarray | None = None  # (56, 3) rear-axle poses at t = -1.5 ... 4.0 s, t0 frame
 
 
 class Rejected(Exception):
@@ -117,14 +118,14 @@ def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
 
 # lead-vehicle situation on the ego's path, per scene type
 LEAD_MIX = {
-    "straight": {"none": 0.15, "cruise": 0.25, "brake": 0.3, "stopped": 0.2, "queue": 0.1},
-    "curve": {"none": 0.45, "cruise": 0.25, "brake": 0.2, "stopped": 0.1},
-    "merge": {"none": 0.5, "cruise": 0.3, "brake": 0.2},
+    "straight": {"none": 0.05, "cruise": 0.1, "brake": 0.35, "stopped": 0.35, "queue": 0.15},
+    "curve": {"none": 0.2, "cruise": 0.15, "brake": 0.35, "stopped": 0.3},
+    "merge": {"none": 0.3, "cruise": 0.2, "brake": 0.5},
     "lane_change": {"none": 1.0},
-    "narrow": {"none": 0.45, "cruise": 0.2, "brake": 0.2, "stopped": 0.15},
-    "intersection": {"none": 0.35, "cruise": 0.2, "queue": 0.35, "brake": 0.1},
-    "t_junction": {"none": 0.35, "cruise": 0.2, "queue": 0.35, "brake": 0.1},
-    "carpark": {"none": 0.7, "cruise": 0.15, "queue": 0.15},
+    "narrow": {"none": 0.2, "cruise": 0.1, "brake": 0.3, "stopped": 0.4},
+    "intersection": {"none": 0.15, "cruise": 0.1, "queue": 0.4, "brake": 0.35},
+    "t_junction": {"none": 0.15, "cruise": 0.1, "queue": 0.4, "brake": 0.35},
+    "carpark": {"none": 0.4, "cruise": 0.1, "queue": 0.2, "stopped": 0.3},
 }
 
 
@@ -145,17 +146,19 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
         gap = 2.0 + v0 * float(rng.uniform(1.2, 2.5)) + float(rng.uniform(0, 10))
         vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0)))
     elif lead == "brake":
-        v_l = v0 * float(rng.uniform(0.8, 1.05))
-        gap = 2.0 + v0 * float(rng.uniform(1.2, 2.2)) + float(rng.uniform(0, 8))
-        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-0.5, 2.0)),
-                            decel=float(rng.uniform(2.5, 5.5)), v_after=float(rng.choice([0.0, 0.0, v_l * 0.4]))))
+        v_l = v0 * float(rng.uniform(0.85, 1.05))
+        gap = 2.0 + v0 * float(rng.uniform(1.0, 1.6)) + float(rng.uniform(0, 4))
+        # braking that a careful driver (and PDM-Closed's 3 m/s^2 IDM) can follow
+        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-0.5, 1.0)),
+                            decel=float(rng.uniform(2.2, 3.2)), v_after=0.0 if rng.random() < 0.8 else v_l * 0.4))
     elif lead == "stopped":
         # a standing vehicle the expert can stop behind comfortably
-        d_stop = v0**2 / (2 * 1.8) + 2.5 + float(rng.uniform(0, 12)) + 1.5 * v0
-        vehicles.append(veh(0, front + d_stop + 2.4, 0.0, 0.0, behaviour="stopped"))
+        # measured from the ego's front at t0: stopping takes 2.2 - 3 m/s^2, so the expert stops in the horizon
+        d_stop = v0**2 / (2 * float(rng.uniform(2.2, 3.0))) + 2.0 + float(rng.uniform(0, 3))
+        vehicles.append(veh(0, s_t0 + PACIFICA.front_length + d_stop + 2.4, 0.0, 0.0, behaviour="stopped"))
     elif lead == "queue":
         # a queue standing at the intersection mouth / ahead; the ego is stopped or arriving
-        v_ego0 = float(rng.choice([0.0, rng.uniform(0.0, 1.5), rng.uniform(2.0, 6.0)]))
+        v_ego0 = float(rng.choice([0.0, rng.uniform(0.0, 1.5), rng.uniform(2.0, 6.0), rng.uniform(2.0, 6.0)]))
         v0 = v_ego0
         s_ego = s_t0 - 1.5 * v0
         front = s_ego + PACIFICA.front_length
@@ -221,7 +224,7 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
     # pedestrians crossing the route, timed to cross near the ego's arrival
     peds: list[Pedestrian] = []
     stops: list[StopLine] = []
-    p_ped = {"carpark": 0.35, "narrow": 0.3, "intersection": 0.3, "t_junction": 0.3, "straight": 0.25}.get(kind, 0.1)
+    p_ped = {"carpark": 0.35, "narrow": 0.45, "intersection": 0.4, "t_junction": 0.4, "straight": 0.45}.get(kind, 0.2)
     if m.crossings and rng.random() < p_ped:
         s_c, half = m.crossings[int(rng.integers(0, len(m.crossings)))]
         if s_c > s_init + 8.0:
@@ -276,6 +279,24 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
             proj[:, 0] += shift * np.cos(proj[:, 2])
             proj[:, 1] += shift * np.sin(proj[:, 2])
             near |= _overlap(proj, B[d : LAST_CHECK_INDEX + 1 + d], 0.3, 0.3)
+        # movers that ever enter the route corridor ahead would block any planner that follows the
+        # route (PDM-Closed included): only the ego's own leaders may stand on it
+        s_now = float(ego_run["s"][T0_INDEX]) if m.ego_path is m.route else float(m.route.project(pose[T0_INDEX : T0_INDEX + 1, :2])[0])
+        s_win = np.arange(max(0.0, s_now - 6.0), min(m.route.length, s_now + max(40.0, 5.0 * m.speed_limit + 15.0)), 1.0)
+        corridor = m.route.at(s_win)[:, :2]
+        mv = [n for n in range(len(boxes)) if movable[n]]
+        if mv and len(corridor):
+            Bm = B[T0_INDEX:, mv]
+            cs, sn = np.cos(Bm[..., 2]), np.sin(Bm[..., 2])
+            hl, hw = Bm[..., 3] / 2, Bm[..., 4] / 2
+            pts = [Bm[..., :2]] + [Bm[..., :2] + np.stack([fl * hl * cs - fw * hw * sn, fl * hl * sn + fw * hw * cs], -1)
+                                   for fl, fw in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+            pts = np.stack(pts, -2)  # (T, M, 5, 2)
+            d2 = ((pts[..., None, :] - corridor) ** 2).sum(-1).min(-1)  # (T, M, 5)
+            on_route = (d2 < (PACIFICA.half_width + 0.35) ** 2).any(-1).any(0)
+            for n, hit_route in zip(mv, on_route):
+                if hit_route:
+                    keep[n] = False
         for n in range(len(boxes)):
             if movable[n] and near[:, n].any():
                 keep[n] = False
@@ -381,7 +402,8 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
         speed_limit=float(m.speed_limit),
     )
     scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
-    info = SceneInfo(kind=kind, command=m.command, curve_radius=float(m.curve_radius), lead=lead, tags=dict(m.tags))
+    info = SceneInfo(kind=kind, command=m.command, curve_radius=float(m.curve_radius), lead=lead, tags=dict(m.tags),
+                     expert_10hz=ego_local[: LAST_CHECK_INDEX + 1].copy())
     info.tags["v_t0"] = v_t0
     info.tags["min_future_speed"] = float(ego_run["v"][T0_INDEX : LAST_CHECK_INDEX + 1].min())
     info.tags["min_future_accel"] = float(ego_run["a"][T0_INDEX:LAST_CHECK_INDEX].min())

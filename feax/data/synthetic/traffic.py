@@ -266,7 +266,10 @@ def simulate_ego(
             a_free = p.a_max * (1.0 - (v / v_des) ** p.delta)
         a = a_free
         if gap < math.inf:
-            s_star = p.s0 + max(0.0, v * p.T + v * (v - v_l) / sq_ab)
+            # behind something standing, drivers close up with a short headway and stop firmly
+            # (plain IDM creeps towards a standing leader for many seconds)
+            T = p.T if v_l > 1.0 else 0.6
+            s_star = p.s0 + max(0.0, v * T + v * (v - v_l) / sq_ab)
             a = min(a, p.a_max * (1.0 - (v / v_des) ** p.delta - (s_star / max(gap, 0.05)) ** 2))
         a = min(max(a, -6.0), p.a_max)
         # jerk limit keeps the expert comfortable (and the PDM comfort checks passing)

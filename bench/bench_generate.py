@@ -1,0 +1,88 @@
+"""Throughput of the synthetic generator (issue 3 target: 20,000 train scenes in < 5 min on 2 cores).
+
+Measures, in this process:
+  1. scenes per second on one core (draw + simulate + checks, no PDM-Closed), per scene type;
+  2. the same through `generate_dataset` with `--workers` processes (shards written, manifest,
+     checksums), wall clock, and the projected time for 20,000 train scenes;
+  3. the PDM-Closed reference per scene as a ratio to the scene itself (why train references are
+     opt-in).
+On a machine shared with other jobs, per-core figures are what to compare; the script prints
+the load average so that the reader can judge.
+
+    python bench/bench_generate.py [--scenes 400] [--workers 2] [--reference 16]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from collections import defaultdict
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=int, default=400, help="scenes for the single-core and the multi-process runs")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--reference", type=int, default=16, help="scenes to time PDM-Closed on (0: skip)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from feax.data.synthetic.generate import generate_dataset, generate_shard_scenes
+    from feax.data.synthetic.maps import TRAIN_RANGES
+    from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    # 1. one core, per type
+    per_type: dict[str, list[float]] = defaultdict(list)
+    kinds = list(SCENE_MIX)
+    p = np.array([SCENE_MIX[k] for k in kinds])
+    rng = np.random.default_rng(0)
+    t_all = time.perf_counter()
+    made = 0
+    for i in range(args.scenes):
+        kind = kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
+        t = time.perf_counter()
+        try:
+            generate_scene(np.random.default_rng([1, i]), f"b{i}", TRAIN_RANGES, kind=kind)
+            made += 1
+        except Rejected:
+            pass
+        per_type[kind].append(time.perf_counter() - t)
+    dt1 = time.perf_counter() - t_all
+    rate1 = made / dt1
+    print(f"\n1. one core: {made} scenes in {dt1:.2f} s = {rate1:.1f} scenes/s/core ({1000 / rate1:.2f} ms/scene); "
+          f"aim 200 scenes/s/core -> ratio {rate1 / 200:.2f}")
+    for k in kinds:
+        if per_type[k]:
+            print(f"   {k:13s} {1000 * np.mean(per_type[k]):6.2f} ms/draft  ({len(per_type[k])} drafts)")
+    # 2. the real pipeline with worker processes
+    out = tempfile.mkdtemp(prefix="feax-bench-gen-")
+    try:
+        t = time.perf_counter()
+        generate_dataset(out, {"train": args.scenes}, seed=0, shard_size=50, workers=args.workers, progress=False, reference_splits=())
+        dt2 = time.perf_counter() - t
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    rate2 = args.scenes / dt2
+    proj = 20000 / rate2
+    print(f"\n2. generate_dataset, {args.workers} workers: {args.scenes} scenes in {dt2:.2f} s = {rate2:.1f} scenes/s "
+          f"({rate2 / args.workers:.1f} per worker); projected 20,000 train scenes: {proj:.0f} s = {proj / 60:.1f} min "
+          f"(target 5 min -> ratio {proj / 300:.2f}); parallel efficiency vs step 1: {rate2 / (args.workers * rate1):.2f}")
+    # 3. PDM-Closed reference cost relative to the scene
+    if args.reference:
+        from feax.data.synthetic.generate import add_reference
+
+        scenes, _, _ = generate_shard_scenes(0, "test", 0, args.reference, args.reference, with_reference=False)
+        t = time.perf_counter()
+        add_reference(scenes)
+        dt3 = (time.perf_counter() - t) / len(scenes)
+        print(f"\n3. PDM-Closed reference: {1000 * dt3:.1f} ms/scene = {dt3 * rate1:.1f}x the scene itself")
+    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
