@@ -80,3 +80,14 @@ def test_bad_config_names_the_option():
         RasterConfig(channels=["ego", "ego"])
     with pytest.raises(ValueError, match="x span"):
         RasterConfig(x_min=0.0, x_max=10.3, resolution_m=0.5)
+
+
+def test_raster_config_is_a_typed_cli_argument():
+    from jsonargparse import ArgumentParser
+
+    parser = ArgumentParser(exit_on_error=False)
+    parser.add_argument("--bev", type=RasterConfig)
+    args = ["--bev.resolution_m=1.0", "--bev.x_max=47.0", "--bev.y_min=-31.5", "--bev.y_max=31.5", "--bev.channels=[drivable, ego]"]
+    cfg = parser.parse_args(args)
+    bev = parser.instantiate(cfg).bev
+    assert isinstance(bev, RasterConfig) and bev.channels == ["drivable", "ego"] and bev.shape == (2, 64, 64)
