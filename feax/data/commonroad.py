@@ -53,7 +53,7 @@ from feax.data.convert_common import (
     wrap_angle,
 )
 from feax.data.scene import Scene
-from feax.types import NUM_AGENT_STEPS, AgentType, PolygonType
+from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
 
 EXTRA_HINT = 'pip install "feax[commonroad]"'
 HISTORY_STEPS = 15  # 1.5 s at 10 Hz
@@ -396,14 +396,17 @@ def _speeds(track: Track, dt: float) -> np.ndarray:
     return np.nan_to_num(sp)
 
 
-def build_scene(sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 100.0, index: _MapIndex | None = None, gap_m: float = 0.05) -> Scene:
+def build_scene(
+    sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 100.0, index: _MapIndex | None = None, gap_m: float = 0.05, min_map_ahead_m: float = 5.0
+) -> Scene:
     """One scene with obstacle `ego_id` as ego at time step `t0`. Raises ConversionSkip.
 
     Args:
         radius_m: half-size of the square around the ego centre whose lanelets are kept.
         gap_m: gaps between lanelets narrower than 2 * gap_m are closed in the ROADBLOCK union.
+        min_map_ahead_m: the road must reach this far beyond the front bumper at the expert's last pose.
     """
-    _, Polygon, unary_union = _shapely()
+    Point, Polygon, unary_union = _shapely()
     index = index or _MapIndex(sc)
     by_id = {t.id: t for t in sc.tracks}
     ego = by_id.get(ego_id)
@@ -526,6 +529,13 @@ def build_scene(sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 
     bad = expert_drivable_violations(scene)
     if bad:
         raise ConversionSkip(f"expert footprint leaves the drivable area at t = {', '.join(f'{t:+.1f}' for t in bad)} s")
+    # recorded maps are cut a little beyond the recording area; an expert arriving at the cut
+    # would leave the map in the scorer's tracking simulation, which slightly overshoots
+    xf, yf, hf = (float(v) for v in scene.expert_future[-1])
+    ahead = PACIFICA.front_length + min_map_ahead_m
+    tip = Point(xf + ahead * np.cos(hf), yf + ahead * np.sin(hf))
+    if not any(Polygon(scene.polygon(i)).contains(tip) for i in range(scene.num_polygons) if scene.polygon_types[i] == PolygonType.ROADBLOCK):
+        raise ConversionSkip(f"the map ends less than {min_map_ahead_m:g} m ahead of the expert's final pose")
     return scene
 
 

@@ -75,7 +75,7 @@ def test_every_real_scene_validates_and_expert_stays_on_the_road(converted, tmp_
             assert s.driving_command.sum() == 1
         total += len(scenes)
         for tok, reason in skipped:
-            assert "drivable area" in reason, (tok, reason)
+            assert "leaves the drivable area" in reason or "map ends" in reason, (tok, reason)
     assert total >= 30
 
 
@@ -204,6 +204,13 @@ def test_hand_built_straight_road_and_off_road_ego(tmp_path):
         build_scene(sc, 8, 50)  # 1.5 m .. 2.7 m left of centre: the 2.3 m wide box crosses y = 1.75
     with pytest.raises(ConversionSkip, match="ends at step"):
         build_scene(sc, 7, 60)
+    # a road ending 3 m past the front bumper at the expert's last pose (t0 + 4 s = step 55)
+    short = tmp_path / "short.xml"
+    end = 20 + v * 0.1 * (15 + 40) - 1.461 + 4.049 + 3.0  # rear axle at +4 s, front bumper, + 3 m
+    short.write_text(_xml(_straight_road(length=end, n=31), [(7, on)]))
+    with pytest.raises(ConversionSkip, match="map ends less than 5 m ahead"):
+        build_scene(read_commonroad_xml(short), 7, 15)
+    assert build_scene(read_commonroad_xml(short), 7, 15, min_map_ahead_m=2.0).token == "TEST_1_ego7_t15"
 
 
 def test_left_turn_gives_left_command(tmp_path):
