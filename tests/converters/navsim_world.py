@@ -129,7 +129,7 @@ def agent_local(name: str, t: float):
     if name == "oncoming":  # lane 2, heading 3.0 rad, 6 m/s
         return (150.0 + 6.0 * math.cos(3.0) * t, 1.0 + 6.0 * math.sin(3.0) * t, 3.0, 6.0 * math.cos(3.0), 6.0 * math.sin(3.0))
     if name == "cone":
-        return (60.0, -3.0, 0.5, 0.0, 0.0)
+        return (60.0, -3.4, 0.5, 0.0, 0.0)  # on the lane edge, clear of the ego (|y| <= 2.9)
     if name == "walker":
         return (70.0, 4.0, 1.5, 0.0, 1.2)
     raise KeyError(name)
