@@ -560,7 +560,8 @@ def plot_curvature_vs_speed(
     """Scatter of |kappa| against speed at the plans' points, with the adaptive bound.
 
     Points above the bound min(kappa_geo, a_lat_max / v^2) are red; the bound is the black
-    curve. Points off the plotted range are clipped to its edge.
+    curve. Points off the plotted range are clipped to its edge (default range: up to
+    4 kappa_geo).
 
     Args:
         speed: (M,) per-point speeds, m/s (e.g. `CurvatureProfile.speed` of interior points).
@@ -577,7 +578,9 @@ def plot_curvature_vs_speed(
     if speed.shape != kabs.shape:
         raise ValueError(f"speed {speed.shape} and kappa {kabs.shape} differ in length")
     vmax = max_speed if max_speed is not None else max(5.0, float(np.percentile(speed, 99.5)) * 1.05 if speed.size else 5.0)
-    kmax = max_kappa if max_kappa is not None else max(2.0 * kappa_geo, float(np.percentile(kabs, 99.5)) * 1.05 if kabs.size else 0.0)
+    # curvatures far above the geometric bound (collapsed or zig-zag plans) would squash the
+    # plot: the default axis stops at 4 kappa_geo and such points sit on its top edge
+    kmax = max_kappa if max_kappa is not None else min(4.0 * kappa_geo, max(2.0 * kappa_geo, float(np.percentile(kabs, 99.5)) * 1.05 if kabs.size else 0.0))
     ax = _Axes(size[1], size[0], (0.0, vmax), (0.0, kmax))
     ax.frame(title, "speed (m/s)", "|curvature| (1/m)")
     bound = np.minimum(kappa_geo, a_lat_max / (speed * speed + 1e-6))
