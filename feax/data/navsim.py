@@ -781,6 +781,8 @@ def build_scene(frames: Sequence[dict], m: NuPlanMap, allow_missing_annotations:
                 geom = max(getattr(geom, "geoms", [geom]), key=lambda g: g.area)
             if len(geom.interiors):
                 warnings.append(f"{PolygonType.NAMES[ptype]} {pid} has holes; its exterior is kept")
+            elif not geom.is_valid:
+                warnings.append(f"{PolygonType.NAMES[ptype]} {pid} is not a valid polygon (self-intersecting ring); kept as is")
             polys.add(to_rel(polygon_ring(geom), origin), ptype, pid)
         else:
             parts = hole_free_parts(geom)
