@@ -98,41 +98,81 @@ def _edge_chunks(polygons: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
     return edges, boxes
 
 
-def points_in_polygons_sparse(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None, chunk: int = 8) -> Tensor:
+def compact_mask(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """Per row, the indices of the True entries first (stable), cut to the longest row.
+
+    Args:
+        mask: (B, P) bool.
+
+    Returns:
+        idx (B, Pc) int64 and valid (B, Pc) bool, Pc = max row count (at least 0).
+    """
+    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)
+    n = int(mask.sum(1).max()) if mask.numel() else 0
+    idx = order[:, :n]
+    return idx, torch.gather(mask, 1, idx)
+
+
+def points_in_polygons_sparse(
+    points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None, chunk: int = 4, compact: bool = False
+) -> Tensor | tuple[Tensor, Tensor]:
     """`points_in_polygons` with the same semantics, computed only where it can be true.
 
     A point can be strictly inside a polygon only if it is strictly inside the polygon's
-    bounding box; of that polygon's edges only chunks whose box reaches the point's
-    rightward ray (or touches the point, for the boundary test) can change the answer. The
+    bounding box. Polygons whose box misses the box of all of a scene's points are dropped
+    first; of a candidate polygon's edges only chunks whose box reaches the point's rightward
+    ray (or touches the point, for the boundary test) can change the answer. The
     crossing-number and on-edge tests then run on those (point, edge chunk) pairs alone, so
     the cost follows the local geometry instead of P x V.
 
     Args:
         points: (B, M, 2); polygons: (B, P, V, 2) padded rings; polygon_mask: (B, P) bool.
         chunk: edges per bounding-box chunk.
+        compact: return only the polygons that can contain a point, with their indices.
 
     Returns:
-        (B, M, P) bool, strict interior.
+        (B, M, P) bool, strict interior; with `compact`, (B, M, Pc) bool and (B, Pc) int64
+        polygon indices (-1 for padding columns, which are all False).
     """
     B, M, _ = points.shape
     P = polygons.shape[1]
-    out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
     if P == 0 or M == 0:
+        out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
+        return (out, torch.zeros(B, P, dtype=torch.long, device=points.device)) if compact else out
+    pmin_all = polygons.amin(2)  # (B, P, 2)
+    pmax_all = polygons.amax(2)
+    qmin = points.amin(1)[:, None]  # (B, 1, 2)
+    qmax = points.amax(1)[:, None]
+    near = ((pmin_all < qmax) & (pmax_all > qmin)).all(-1)
+    if polygon_mask is not None:
+        near = near & polygon_mask
+    pidx, pvalid = compact_mask(near)  # (B, Pc)
+    Pc = pidx.shape[1]
+    res = torch.zeros(B, M, Pc, dtype=torch.bool, device=points.device)
+
+    def finish(res: Tensor):
+        if compact:
+            return res, torch.where(pvalid, pidx, torch.full_like(pidx, -1))
+        out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
+        out.scatter_(2, pidx[:, None, :].expand(B, M, Pc), res)
         return out
-    edges, cboxes = _edge_chunks(polygons, chunk)
-    pmin = polygons.amin(2)  # (B, P, 2)
-    pmax = polygons.amax(2)
+
+    if Pc == 0:
+        return finish(res)
+    sub = torch.gather(polygons, 1, pidx[:, :, None, None].expand(-1, -1, polygons.shape[2], 2))
+    edges, cboxes = _edge_chunks(sub, chunk)
+    pmin = torch.gather(pmin_all, 1, pidx[..., None].expand(-1, -1, 2))
+    pmax = torch.gather(pmax_all, 1, pidx[..., None].expand(-1, -1, 2))
     px, py = points[..., 0, None], points[..., 1, None]  # (B, M, 1)
     cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
-    if polygon_mask is not None:
-        cand = cand & polygon_mask[:, None, :]
+    cand = cand & pvalid[:, None, :]
     b, m, p = torch.nonzero(cand, as_tuple=True)
     if b.numel() == 0:
-        return out
+        return finish(res)
     qx, qy = points[b, m, 0], points[b, m, 1]  # (n,)
     cb = cboxes[b, p]  # (n, C, 4)
-    near = (cb[..., 3] >= qy[:, None]) & (cb[..., 2] <= qy[:, None]) & (cb[..., 1] >= qx[:, None])
-    pair, ci = torch.nonzero(near, as_tuple=True)
+    hit = (cb[..., 3] >= qy[:, None]) & (cb[..., 2] <= qy[:, None]) & (cb[..., 1] >= qx[:, None])
+    pair, ci = torch.nonzero(hit, as_tuple=True)
     e = edges[b[pair], p[pair], ci]  # (k, chunk, 4)
     ax, ay, bx, by = e.unbind(-1)
     x, y = qx[pair, None], qy[pair, None]
@@ -147,5 +187,5 @@ def points_in_polygons_sparse(points: Tensor, polygons: Tensor, polygon_mask: Te
     n = b.numel()
     count = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, crossings)
     boundary = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, on_edge.long())
-    out[b, m, p] = (count % 2 == 1) & (boundary == 0)
-    return out
+    res[b, m, p] = (count % 2 == 1) & (boundary == 0)
+    return finish(res)

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
-from feax.geometry.polygons import points_in_polygons_sparse, project_to_polyline
+from feax.geometry.polygons import compact_mask, points_in_polygons_sparse, project_to_polyline
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import (
     NUM_STATES,
@@ -153,23 +153,28 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     cx, cy = x + REAR_AXLE_TO_CENTER * c, y + REAR_AXLE_TO_CENTER * s
     fx, fy = EGO_HALF_LENGTH * c, EGO_HALF_LENGTH * s
     lx, ly = -EGO_HALF_WIDTH * s, EGO_HALF_WIDTH * c
-    # corners FL, RL, RR, FR, then centre, then rear axle: (B, K, T, 6, 2)
-    px = torch.stack([cx + fx + lx, cx - fx + lx, cx - fx - lx, cx + fx - lx, cx, x], -1)
-    py = torch.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly, cy, y], -1)
-    pts = torch.stack([px, py], -1).reshape(B, K * T * 6, 2)
-    inside = points_in_polygons_sparse(pts, batch.polygons.to(dtype), batch.polygon_mask).reshape(B, K, T, 6, -1)
-    types = batch.polygon_types[:, None, None, None, :]
-    lane = (types == PolygonType.LANE) | (types == PolygonType.LANE_CONNECTOR)
-    drivable = (types == PolygonType.ROADBLOCK) | (types == PolygonType.INTERSECTION) | (types == PolygonType.CARPARK_AREA)
-    corners = inside[..., :4, :]
+    # corners FL, RL, RR, FR: (B, K * T * 4, 2)
+    px = torch.stack([cx + fx + lx, cx - fx + lx, cx - fx - lx, cx + fx - lx], -1)
+    py = torch.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly], -1)
+    polys = batch.polygons.to(dtype)
+    types = batch.polygon_types
+    corners, pidx = points_in_polygons_sparse(torch.stack([px, py], -1).reshape(B, K * T * 4, 2), polys, batch.polygon_mask, compact=True)
+    corners = corners.reshape(B, K, T, 4, -1)
+    ctype = torch.where(pidx >= 0, torch.gather(types, 1, pidx.clamp(min=0)), torch.full_like(pidx, -1))[:, None, None, None, :]
+    lane = (ctype == PolygonType.LANE) | (ctype == PolygonType.LANE_CONNECTOR)
+    drivable = (ctype == PolygonType.ROADBLOCK) | (ctype == PolygonType.INTERSECTION) | (ctype == PolygonType.CARPARK_AREA)
     lane_corner = corners & lane
     n_lanes_touched = lane_corner.any(-2).sum(-1)
-    any_full_lane = lane_corner.all(-2).any(-1) if corners.shape[-1] else torch.zeros_like(n_lanes_touched, dtype=torch.bool)
+    any_full_lane = lane_corner.all(-2).any(-1)
     multiple = (n_lanes_touched > 1) & ~any_full_lane
     non_drivable = ~(corners & drivable).any(-1).all(-1)
-    on_route = batch.polygon_on_route[:, None, None, :]
-    oncoming = ~(inside[..., 4, :] & on_route).any(-1)
-    in_inter = (inside[..., 5, :] & (batch.polygon_types[:, None, None, :] == PolygonType.INTERSECTION)).any(-1)
+    # centre against the route's lanes only, rear axle against intersections only
+    centre = torch.stack([cx, cy], -1).reshape(B, K * T, 2)
+    on_route = batch.polygon_on_route & batch.polygon_mask
+    oncoming = ~points_in_polygons_sparse(centre, polys, on_route, compact=True)[0].any(-1).reshape(B, K, T)
+    inter = (types == PolygonType.INTERSECTION) & batch.polygon_mask
+    rear = torch.stack([x, y], -1).reshape(B, K * T, 2)
+    in_inter = points_in_polygons_sparse(rear, polys, inter, compact=True)[0].any(-1).reshape(B, K, T)
     return {"multiple_lanes": multiple, "non_drivable": non_drivable, "oncoming": oncoming, "in_intersection": in_inter}
 
 
@@ -262,6 +267,117 @@ def time_to_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     return torch.where(counted.any(-1).any(-1), 0.0, 1.0).to(dtype)
 
 
+EGO_RADIUS = math.hypot(EGO_HALF_LENGTH, EGO_HALF_WIDTH)  # circumradius of the ego box
+
+
+def collision_metrics(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+    """NC (section 6) and TTC (section 8) together, evaluated only where boxes can touch.
+
+    Same semantics as `no_at_fault_collision` and `time_to_collision` (the dense, readable
+    versions, kept as the reference the tests compare with): a scene-level box filter drops
+    agents that never come near the ego's (projected) centres, a circumcircle test picks the
+    (trajectory, step, offset, agent) tuples that may overlap, and only those get the exact
+    separating-axis test and the at-fault classification. The sequential ignore-sets then run
+    on dense event tensors over the remaining agents.
+
+    Args:
+        batch: B scenes; states: (B, K, 41, 11); flags: from `ego_area_flags`.
+
+    Returns:
+        (B, K) NC, (B, K) bool at-fault collision counted, (B, K) TTC.
+    """
+    B, K, T, _ = states.shape
+    dtype, dev = states.dtype, states.device
+    ones = states.new_ones(B, K)
+    no_fault = torch.zeros(B, K, dtype=torch.bool, device=dev)
+    if batch.agent_boxes.shape[2] == 0:
+        return ones, no_fault, ones.clone()
+    S = len(TTC_OFFSETS)
+    offs = torch.tensor(TTC_OFFSETS, device=dev)
+    x, y, th = states[..., 0], states[..., 1], states[..., 2]
+    c, s = torch.cos(th), torch.sin(th)
+    speed = torch.hypot(states[..., StateIndex.VELOCITY_X], states[..., StateIndex.VELOCITY_Y])
+    shift = speed[..., None] * torch.tensor([0.1 * o for o in TTC_OFFSETS], dtype=dtype, device=dev)  # (B, K, T, S)
+    pcx = (x + REAR_AXLE_TO_CENTER * c)[..., None] + shift * c[..., None]
+    pcy = (y + REAR_AXLE_TO_CENTER * s)[..., None] + shift * s[..., None]
+    # -- scene-level filter: agents whose centre ever comes near the box of all ego centres
+    boxes_all = batch.agent_boxes.to(dtype)
+    valid_all = batch.agent_valid & batch.agent_mask[:, None, :]
+    horizon = T + TTC_OFFSETS[-1]
+    r_all = 0.5 * torch.hypot(boxes_all[:, :horizon, :, 3], boxes_all[:, :horizon, :, 4])
+    lo_x, hi_x = pcx.flatten(1).amin(1), pcx.flatten(1).amax(1)
+    lo_y, hi_y = pcy.flatten(1).amin(1), pcy.flatten(1).amax(1)
+    reach = r_all + EGO_RADIUS + 1e-6
+    ax_, ay_ = boxes_all[:, :horizon, :, 0], boxes_all[:, :horizon, :, 1]
+    near = (ax_ >= lo_x[:, None, None] - reach) & (ax_ <= hi_x[:, None, None] + reach)
+    near = near & (ay_ >= lo_y[:, None, None] - reach) & (ay_ <= hi_y[:, None, None] + reach)
+    near = (near & valid_all[:, :horizon]).any(1)  # (B, N)
+    aidx, avalid = compact_mask(near)
+    Nc = aidx.shape[1]
+    if Nc == 0:
+        return ones, no_fault, ones.clone()
+    gi = aidx[:, None, :].expand(B, boxes_all.shape[1], Nc)
+    boxes = torch.gather(boxes_all, 2, gi[..., None].expand(-1, -1, -1, 5))  # (B, 51, Nc, 5)
+    valid = torch.gather(valid_all, 2, gi) & avalid[:, None, :]
+    types = torch.gather(batch.agent_types, 1, aidx)
+    vel = torch.gather(batch.agent_velocity.to(dtype), 1, aidx[..., None].expand(-1, -1, 2))
+    is_agent = (types == AgentType.VEHICLE) | (types == AgentType.PEDESTRIAN) | (types == AgentType.BICYCLE)
+    stopped_track = ~is_agent | (torch.hypot(vel[..., 0], vel[..., 1]) <= STOPPED_SPEED)  # (B, Nc)
+    # -- circumcircle candidates over (B, K, T, S, Nc)
+    t_idx = torch.arange(T, device=dev)[:, None] + offs[None, :]  # (T, S)
+    bts = boxes[:, t_idx]  # (B, T, S, Nc, 5)
+    rad = 0.5 * torch.hypot(bts[..., 3], bts[..., 4]) + EGO_RADIUS + 1e-6
+    dx = pcx[..., None] - bts[:, None, ..., 0]
+    dy = pcy[..., None] - bts[:, None, ..., 1]
+    cand = (dx * dx + dy * dy <= (rad * rad)[:, None]) & valid[:, t_idx][:, None]
+    b, k, t, o, n = torch.nonzero(cand, as_tuple=True)
+    if b.numel() == 0:
+        return ones, no_fault, ones.clone()
+    ta = t + offs[o]  # agent step
+    ab = boxes[b, ta, n]  # (E, 5)
+    a_xy, a_th, a_hl, a_hw = ab[:, :2], ab[:, 2], ab[:, 3] / 2, ab[:, 4] / 2
+    e_th = th[b, k, t]
+    ctr = torch.stack([pcx[b, k, t, o], pcy[b, k, t, o]], -1)
+    hit = boxes_overlap(ctr, e_th, EGO_HALF_LENGTH, EGO_HALF_WIDTH, a_xy, a_th, a_hl, a_hw)
+    b, k, t, o, n, ta = (v[hit] for v in (b, k, t, o, n, ta))
+    a_xy, a_th, a_hl, a_hw, e_th, ctr = a_xy[hit], a_th[hit], a_hl[hit], a_hw[hit], e_th[hit], ctr[hit]
+    ec, es = c[b, k, t], s[b, k, t]
+    rear_xy = torch.stack([x[b, k, t], y[b, k, t]], -1)
+    angle = _rel_angle(rear_xy, ec, es, a_xy)
+    sp = speed[b, k, t]
+    # -- NC on the unprojected hits (offset 0)
+    z = o == 0
+    fl = ctr + torch.stack([EGO_HALF_LENGTH * ec - EGO_HALF_WIDTH * es, EGO_HALF_LENGTH * es + EGO_HALF_WIDTH * ec], -1)
+    fr = ctr + torch.stack([EGO_HALF_LENGTH * ec + EGO_HALF_WIDTH * es, EGO_HALF_LENGTH * es - EGO_HALF_WIDTH * ec], -1)
+    front = segment_box_intersects(fl, fr, a_xy, a_th, a_hl, a_hw)
+    lateral = (flags["multiple_lanes"] | flags["non_drivable"])[b, k, t]
+    st_ego = sp <= STOPPED_SPEED
+    st_track = stopped_track[b, n]
+    rear = angle > BEHIND_ANGLE
+    nc_fault = z & ~st_ego & (st_track | (~st_track & ~rear & (front | lateral)))
+    nc_ok = z & ~nc_fault
+    ev_nc = torch.zeros(B, K, T, Nc, dtype=torch.bool, device=dev)
+    at_nc = ev_nc.clone()
+    at_nc[b[nc_fault], k[nc_fault], t[nc_fault], n[nc_fault]] = True
+    ev_nc[b[nc_ok], k[nc_ok], t[nc_ok], n[nc_ok]] = True
+    counted = _first_unignored(at_nc, ev_nc, dim=2)
+    value = torch.where(is_agent, 0.0, 0.5).to(dtype)[:, None, None, :]
+    nc = torch.where(counted, value, torch.ones_like(value)).amin(dim=(2, 3))
+    # -- TTC on all offsets
+    moving = sp >= TTC_MIN_SPEED
+    area = (flags["multiple_lanes"] | flags["non_drivable"] | flags["in_intersection"])[b, k, t]
+    ttc_fault = moving & ((angle < AHEAD_ANGLE) | (area & ~(angle > BEHIND_ANGLE)))
+    ttc_ok = moving & ~ttc_fault
+    ev = t * S + o
+    at_t = torch.zeros(B, K, T * S, Nc, dtype=torch.bool, device=dev)
+    ok_t = at_t.clone()
+    at_t[b[ttc_fault], k[ttc_fault], ev[ttc_fault], n[ttc_fault]] = True
+    ok_t[b[ttc_ok], k[ttc_ok], ev[ttc_ok], n[ttc_ok]] = True
+    ttc_counted = _first_unignored(at_t, ok_t, dim=2)
+    ttc = torch.where(ttc_counted.flatten(2).any(-1), 0.0, 1.0).to(dtype)
+    return nc, counted.flatten(2).any(-1), ttc
+
+
 def driving_direction_compliance(states: Tensor, oncoming: Tensor) -> Tensor:
     """DDC of pdms.md 7.3 (weight 0 in v1): (B, K, 41, 11), (B, K, 41) bool -> (B, K)."""
     th = states[..., 2]
@@ -299,13 +415,13 @@ def score_states(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
         plus (B, K, 41) flags multiple_lanes, non_drivable.
     """
     flags = ego_area_flags(batch, states)
-    nc, at_fault = no_at_fault_collision(batch, states, flags)
+    nc, at_fault, ttc = collision_metrics(batch, states, flags)
     one = torch.ones_like(nc)
     return {
         "nc": nc,
         "dac": torch.where(flags["non_drivable"].any(-1), 0.0 * one, one),
         "ddc": driving_direction_compliance(states, flags["oncoming"]),
-        "ttc": time_to_collision(batch, states, flags),
+        "ttc": ttc,
         "comfort": comfort_checks(states).all(-1).to(states.dtype),
         "progress_m": raw_progress(batch, states),
         "at_fault_collision": at_fault,

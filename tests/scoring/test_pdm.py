@@ -241,3 +241,37 @@ def test_missing_reference_is_computed_with_pdm_closed():
     r2 = _score(scene, _line(8.0))
     assert abs(float(r.ep[0, 0]) - float(r2.ep[0, 0])) < 1e-6
     assert float(r.reference.nc[0, 0]) == 1.0  # PDM-Closed does not hit the parked car
+
+
+def _busy_scene(seed):
+    rng = np.random.default_rng(seed)
+    agents = []
+    for i in range(25):
+        kind = rng.choice([AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE])
+        agents.append(
+            AgentSpec(
+                x=float(rng.uniform(-30, 60)), y=float(rng.uniform(-3, 7)), heading=float(rng.uniform(-math.pi, math.pi)),
+                speed=float(rng.uniform(0, 12)) if kind != AgentType.TRAFFIC_CONE else 0.0,
+                length=4.5 if kind == AgentType.VEHICLE else 0.6, width=1.9 if kind == AgentType.VEHICLE else 0.6, type=int(kind), track_id=i + 1,
+            )
+        )
+    return straight_road_scene(token=f"busy{seed}", speed=float(rng.uniform(0, 12)), agents=agents)
+
+
+def test_sparse_collision_metrics_equal_the_dense_reference():
+    from feax.scoring.pdm import collision_metrics, ego_area_flags, no_at_fault_collision, time_to_collision
+
+    scenes = [_busy_scene(i) for i in range(6)]
+    rng = np.random.default_rng(7)
+    props = []
+    for sc in scenes:
+        v = float(sc.ego_velocity[0])
+        props.append(np.stack([_line(v * f, y=dy) + rng.normal(0, 0.3, (8, 3)) * [1, 1, 0.05] for f, dy in zip(rng.uniform(0, 1.5, 8), rng.uniform(-2, 4, 8))]))
+    batch = collate_scenes(scenes)
+    states = PDMScorer().simulate(batch, torch.from_numpy(np.stack(props)))
+    flags = ego_area_flags(batch, states)
+    nc, fault, ttc = collision_metrics(batch, states, flags)
+    nc_d, fault_d = no_at_fault_collision(batch, states, flags)
+    ttc_d = time_to_collision(batch, states, flags)
+    assert torch.equal(nc, nc_d) and torch.equal(fault, fault_d) and torch.equal(ttc, ttc_d)
+    assert {0.0, 0.5, 1.0} <= set(nc.flatten().tolist()) and {0.0, 1.0} <= set(ttc.flatten().tolist())
