@@ -116,7 +116,6 @@ def test_peach_is_too_short_but_its_map_reads():
     assert scenes == [] and len(skipped) == 1 and "66 steps" in skipped[0][1]
 
 
-@pytest.mark.skipif(os.environ.get("FEAX_SKIP_COMMONROAD_IO") == "1", reason="disabled")
 def test_reader_agrees_with_commonroad_io():
     """commonroad-io (if installed) reads the same lanelets and states. Runs in a subprocess
     because commonroad-io's generated protobuf code needs the pure-Python protobuf backend."""
