@@ -43,6 +43,8 @@ def _print_summary(result: dict, out: Path) -> None:
         print(f"skipped {len(result['skipped'])} scenes (all listed in {out / 'skipped.csv'}):")
         for r, n in sorted(reasons.items(), key=lambda kv: -kv[1])[:10]:
             print(f"  {n:6d}  {r}")
+    if result.get("missing_tokens"):
+        print(f"{len(result['missing_tokens'])} scene-filter tokens are in none of the logs (listed in {out / 'missing_tokens.txt'})")
     for unit, err in result["errors"]:
         print(f"FAILED {unit}: {err}", file=sys.stderr)
 

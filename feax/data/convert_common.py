@@ -363,4 +363,5 @@ def run_conversion(units: Sequence, fn, out_dir: str | os.PathLike, workers: int
     n, skipped = summarise_reports(reports)
     errors = [(r.get("unit", ""), r["error"]) for r in reports if r.get("error")]
     write_skipped_csv(out_dir / "skipped.csv", skipped)
-    return {"converted": n, "skipped": skipped, "errors": errors, "resumed": len(done_reports)}
+    seen = {t for r in reports for t in r.get("converted", [])} | {t for _, t, _ in skipped}
+    return {"converted": n, "skipped": skipped, "errors": errors, "resumed": len(done_reports), "seen_tokens": seen}

@@ -927,8 +927,17 @@ def convert_navsim(
         raise FileNotFoundError(f"no .pkl log files in {logs}" + (" match the scene filter's log_names" if filt.get("log_names") else ""))
     fi = frame_interval if frame_interval is not None else int(filt.get("frame_interval", 1))
     rr = require_route if require_route is not None else bool(filt.get("has_route", True))
-    return run_conversion(
+    result = run_conversion(
         files, convert_log, out_dir, workers=workers, desc="navsim logs", overwrite=overwrite, unit_name=lambda p: Path(p).stem,
         maps_root=str(maps_root), map_version=map_version, tokens=filt.get("tokens"), frame_interval=fi, require_route=rr,
         allow_missing_annotations=allow_missing_annotations,
     )
+    # filter tokens found in no log (a partial download, the wrong split folder): listed, not silent
+    missing = sorted(set(filt.get("tokens") or []) - result["seen_tokens"])
+    result["missing_tokens"] = missing
+    path = Path(out_dir) / "missing_tokens.txt"
+    if missing:
+        path.write_text("".join(f"{t}\n" for t in missing))
+    elif path.exists():
+        path.unlink()
+    return result

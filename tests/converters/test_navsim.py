@@ -198,12 +198,13 @@ def test_scene_filter_resume_and_cli(world, tmp_path):
     frames = load_log(world / "logs" / f"{LOG}.pkl")
     keep = [frames[4]["token"], frames[7]["token"]]
     filt = tmp_path / "navtiny.yaml"
-    filt.write_text("frame_interval: 1\nhas_route: true\ntokens:\n" + "".join(f"  - '{t}'\n" for t in keep))
+    filt.write_text("frame_interval: 1\nhas_route: true\ntokens:\n" + "".join(f"  - '{t}'\n" for t in keep + ["feedfacefeedface"]))
     out = tmp_path / "out"
     args = ["convert", "navsim", "--logs", str(world / "logs"), "--maps-root", str(world / "maps"), "--out", str(out), "--scene-filter", str(filt)]
     assert main(args) == 0
     shard = out / f"{LOG}.npz"
     assert [s.token for s in read_scenes(shard)] == keep
+    assert (out / "missing_tokens.txt").read_text() == "feedfacefeedface\n"  # in no log: reported
     mtime = shard.stat().st_mtime_ns
     assert main(args) == 0  # resumed: the log's report exists, nothing is redone
     assert shard.stat().st_mtime_ns == mtime
