@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 import zlib
 from collections import Counter
 from pathlib import Path
@@ -202,7 +201,6 @@ def generate_dataset(
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=sum(e.count for e in done.values()), unit="scene", desc=f"feax generate {out.name}", dynamic_ncols=True)
-    t0 = time.perf_counter()
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
     try:
         if n_workers == 1:
@@ -232,7 +230,6 @@ def generate_dataset(
         files = [out / e.file for e in man.shards["train"]]
         write_stats(out, compute_expert_stats(np.stack([s.expert_future for s in read_scenes(f)]) for f in files))
     man.write(out)
-    del t0
     return man
 
 

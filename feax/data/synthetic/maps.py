@@ -32,6 +32,7 @@ class MapRanges:
     carpark_turn_radius: tuple[float, float] = (7.0, 10.0)
     carpark_aisle: tuple[float, float] = (6.0, 7.5)
     shoulder: tuple[float, float] = (0.0, 1.0)
+    junction_shoulder: tuple[float, float] = (0.5, 1.5)
     traffic_density: float = 1.0  # scales the number of traffic vehicles
     lead_gap: tuple[float, float] = (8.0, 45.0)
 
@@ -47,6 +48,7 @@ HARD_RANGES = MapRanges(
     carpark_turn_radius=(6.3, 7.0),
     carpark_aisle=(5.6, 6.0),
     shoulder=(0.0, 0.3),
+    junction_shoulder=(0.2, 0.5),
     traffic_density=1.8,
     lead_gap=(6.0, 25.0),
 )
@@ -332,8 +334,10 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
     """4-way (kind "intersection") or T junction (kind "t_junction"), ego turning or crossing."""
     m = SceneMap(kind=kind)
     w = float(rng.uniform(*r.lane_width))
-    n = int(rng.choice([1, 2], p=[0.55, 0.45]))
-    shoulder = float(rng.uniform(*r.shoulder))
+    n = int(rng.choice([1, 2], p=[0.4, 0.6]))
+    # curbside shoulders: the NAVSIM tracker follows 2 Hz poses through a 90 deg turn with up to
+    # ~1 m of error, so junctions need the room that real ones have
+    shoulder = float(rng.uniform(*r.junction_shoulder))
     W = n * w + shoulder
     c_out = (n - 0.5) * w
     R_right = float(rng.uniform(*r.right_turn_radius))
@@ -369,11 +373,19 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
         axes[a] = axis
         lanes[a] = add_road(m, axis, n, n, w, shoulder, shoulder, block_m=40.0)
 
+    memo: dict[tuple[float, int, bool], Path] = {}
+
+    def lane(a: float, j: int, forward: bool) -> Path:
+        key = (a, j, forward)
+        if key not in memo:
+            memo[key] = lane_center(axes[a], j, w, forward=forward)
+        return memo[key]
+
     def incoming(a: float, j: int) -> Path:
-        return lane_center(axes[a], j, w, forward=False)
+        return lane(a, j, False)
 
     def outgoing(a: float, j: int) -> Path:
-        return lane_center(axes[a], j, w, forward=True)
+        return lane(a, j, True)
 
     def connector(a_in: float, j_in: int, a_out: float, j_out: int) -> tuple[Path, int]:
         p0 = incoming(a_in, j_in)
@@ -444,8 +456,8 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
     for j in range(n):
         if j != jo:
             m.streams.append(Stream(outgoing(a_out, j), speed, "same"))
-    for dist in (S + 4.0,):
-        m.crossings.append((L_in + conn.length + 4.0, W + 1.0))
+    # a crosswalk just past the junction, on the exit arm
+    m.crossings.append((L_in + conn.length + 4.0, W + 1.0))
     return m
 
 

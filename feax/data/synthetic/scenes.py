@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from feax.data.scene import Scene
-from feax.data.synthetic.maps import BUILDERS, LEFT, RIGHT, STRAIGHT, MapRanges, SceneMap
+from feax.data.synthetic.maps import BUILDERS, MapRanges, SceneMap
 from feax.data.synthetic.traffic import (
     NUM_STEPS,
     T0_INDEX,
@@ -118,13 +118,13 @@ def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
 
 # lead-vehicle situation on the ego's path, per scene type
 LEAD_MIX = {
-    "straight": {"none": 0.05, "cruise": 0.1, "brake": 0.35, "stopped": 0.35, "queue": 0.15},
-    "curve": {"none": 0.2, "cruise": 0.15, "brake": 0.35, "stopped": 0.3},
-    "merge": {"none": 0.3, "cruise": 0.2, "brake": 0.5},
+    "straight": {"none": 0.05, "cruise": 0.15, "brake": 0.1, "stopped": 0.4, "queue": 0.3},
+    "curve": {"none": 0.25, "cruise": 0.2, "brake": 0.1, "stopped": 0.3, "queue": 0.15},
+    "merge": {"none": 0.35, "cruise": 0.35, "brake": 0.1, "queue": 0.2},
     "lane_change": {"none": 1.0},
-    "narrow": {"none": 0.2, "cruise": 0.1, "brake": 0.3, "stopped": 0.4},
-    "intersection": {"none": 0.15, "cruise": 0.1, "queue": 0.4, "brake": 0.35},
-    "t_junction": {"none": 0.15, "cruise": 0.1, "queue": 0.4, "brake": 0.35},
+    "narrow": {"none": 0.2, "cruise": 0.15, "brake": 0.1, "stopped": 0.35, "queue": 0.2},
+    "intersection": {"none": 0.15, "cruise": 0.15, "queue": 0.5, "brake": 0.1, "stopped": 0.1},
+    "t_junction": {"none": 0.15, "cruise": 0.15, "queue": 0.5, "brake": 0.1, "stopped": 0.1},
     "carpark": {"none": 0.4, "cruise": 0.1, "queue": 0.2, "stopped": 0.3},
 }
 
@@ -132,7 +132,6 @@ LEAD_MIX = {
 def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: float, v0: float, r: MapRanges, lead: str) -> tuple[list[Vehicle], float]:
     """Vehicles for the scene's streams; returns them and the ego's speed at t = -1.5 s."""
     vehicles: list[Vehicle] = []
-    ego_stream = m.streams[0]
     s_ego = s_t0 - 1.5 * v0  # approximate ego position at t = -1.5 s
     v_ego0 = v0
 
@@ -147,14 +146,14 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
         vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0)))
     elif lead == "brake":
         v_l = v0 * float(rng.uniform(0.85, 1.05))
-        gap = 2.0 + v0 * float(rng.uniform(1.0, 1.6)) + float(rng.uniform(0, 4))
-        # braking that a careful driver (and PDM-Closed's 3 m/s^2 IDM) can follow
-        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-0.5, 1.0)),
-                            decel=float(rng.uniform(2.2, 3.2)), v_after=0.0 if rng.random() < 0.8 else v_l * 0.4))
+        gap = 2.0 + v0 * float(rng.uniform(1.5, 2.5)) + float(rng.uniform(0, 4))
+        # gentle braking that a careful driver (and PDM-Closed, which forecasts constant velocity) can follow
+        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-1.5, 0.5)),
+                            decel=float(rng.uniform(1.0, 2.0)), v_after=v_l * float(rng.uniform(0.3, 0.6))))
     elif lead == "stopped":
         # a standing vehicle the expert can stop behind comfortably
         # measured from the ego's front at t0: stopping takes 2.2 - 3 m/s^2, so the expert stops in the horizon
-        d_stop = v0**2 / (2 * float(rng.uniform(2.2, 3.0))) + 2.0 + float(rng.uniform(0, 3))
+        d_stop = v0**2 / (2 * float(rng.uniform(1.8, 2.5))) + 3.0 + float(rng.uniform(0, 4))
         vehicles.append(veh(0, s_t0 + PACIFICA.front_length + d_stop + 2.4, 0.0, 0.0, behaviour="stopped"))
     elif lead == "queue":
         # a queue standing at the intersection mouth / ahead; the ego is stopped or arriving
@@ -187,8 +186,11 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
     return vehicles, v_ego0
 
 
-def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind: str | None = None, log_name: str = "") -> tuple[Scene, SceneInfo]:
-    """Draw one scene; raises `Rejected` when the expert breaks a check."""
+def generate_scene(
+    rng: np.random.Generator, token: str, ranges: MapRanges, kind: str | None = None, log_name: str = "", lead: str | None = None
+) -> tuple[Scene, SceneInfo]:
+    """Draw one scene (of type `kind` and lead situation `lead` when given, else drawn from the
+    mix); raises `Rejected` when the expert breaks a check."""
     kind = kind or _choose(rng, SCENE_MIX)
     m = BUILDERS[kind](rng, ranges)
     path = m.ego_path
@@ -205,14 +207,13 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
     v0 = float(np.interp(s_t0, path.s, env)) * float(rng.uniform(0.75, 1.0))
     if kind == "carpark":
         v0 = float(rng.choice([0.0, rng.uniform(0.3, 1.8), rng.uniform(1.5, 3.0)]))
-    lead = _choose(rng, LEAD_MIX[kind])
+    drawn = _choose(rng, LEAD_MIX[kind])
+    lead = lead or drawn
     vehicles, v_init = _place_traffic(rng, m, ego, s_t0, v0, ranges, lead)
     if kind == "lane_change":
         # the reason for the lane change: a standing vehicle in the ego's lane
-        j = int(m.tags["obstacle_lane"])
-        k = next(i for i, st in enumerate(m.streams) if st.kind == "same" and abs(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5)
+        k = next(i for i, st in enumerate(m.streams) if st.kind == "same" and float(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5)
         vehicles.append(Vehicle(stream=k, s=m.tags["obstacle_s"], v=0.0, v_des=0.0, behaviour="stopped"))
-        del j
     s_init = max(2.0, s_t0 - 1.5 * v_init)
     paths = [st.path for st in m.streams]
     poses, speeds, arc = simulate_vehicles(vehicles, paths)
@@ -236,8 +237,12 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
             t_arr = (s_c - s_init) / max(v_init, 2.0) - 1.5
             t_in = t_arr - float(rng.uniform(0.0, 2.5))  # pedestrian reaches the ego corridor
             t_start = t_in - (half + 1.0 - 2.3) / speed
+            if t_start > -0.5:
+                # already walking at t0, so a planner that extrapolates the t0 velocity sees it coming
+                start = start + side * n * speed * (t_start + 0.5)
+                t_start = -0.5
             peds.append(Pedestrian((float(start[0]), float(start[1])), float(p[2] - side * math.pi / 2), speed, t_start, s_c))
-            t_out = t_start + (half + 1.0 + 2.3) / speed
+            t_out = t_in + (2 * 2.3) / speed
             stops.append(StopLine(s_c - 1.6, t_in - 2.0, t_out))
     ego_run = simulate_ego(path, s_init, v_init, ego, s_lead, speeds[:, lead_idx] if lead_idx else np.zeros((NUM_STEPS, 0)),
                            np.array([vehicles[i].length for i in lead_idx]), stops)
@@ -348,10 +353,8 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
     if bool(prof10.violation.any()):
         raise Rejected("curvature")
     # ---------------------------------------------------------------- assemble
-    route_ids = set(m.route_lane_ids)
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
-    del route_ids
     # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
     s_start = max(0.0, ego_run["s"][0] - 10.0) if m.ego_path is m.route else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
     s_end = min(m.route.length, s_start + 220.0)
@@ -374,7 +377,7 @@ def generate_scene(rng: np.random.Generator, token: str, ranges: MapRanges, kind
     a_types = np.array([types[i] for i in agent_idx], np.int8)
     static = np.isin(a_types, AgentType.STATIC) | np.array([not movable[i] and (i >= len(vehicles) or vehicles[i].behaviour == "stopped") and types[i] != AgentType.PEDESTRIAN for i in agent_idx], bool)
     agent_vel[static] = 0.0
-    ids = rng.choice(np.arange(1, 1_000_000), size=len(agent_idx), replace=False).astype(np.int64) if len(agent_idx) else np.zeros(0, np.int64)
+    ids = (rng.choice(999_999, size=len(agent_idx), replace=False) + 1).astype(np.int64) if len(agent_idx) else np.zeros(0, np.int64)
     v_t0 = float(ego_run["v"][T0_INDEX])
     a_t0 = float(ego_run["a"][T0_INDEX])
     offsets = np.cumsum([0] + [len(p) for p in polys]).astype(np.int64)

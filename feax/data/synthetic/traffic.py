@@ -267,8 +267,8 @@ def simulate_ego(
         a = a_free
         if gap < math.inf:
             # behind something standing, drivers close up with a short headway and stop firmly
-            # (plain IDM creeps towards a standing leader for many seconds)
-            T = p.T if v_l > 1.0 else 0.6
+            # (plain IDM creeps towards a standing leader for many seconds); 1 s keeps the PDM TTC check clear
+            T = p.T if v_l > 1.0 else 1.0
             s_star = p.s0 + max(0.0, v * T + v * (v - v_l) / sq_ab)
             a = min(a, p.a_max * (1.0 - (v / v_des) ** p.delta - (s_star / max(gap, 0.05)) ** 2))
         a = min(max(a, -6.0), p.a_max)
