@@ -119,11 +119,10 @@ def points_in_polygons_sparse(
     """`points_in_polygons` with the same semantics, computed only where it can be true.
 
     A point can be strictly inside a polygon only if it is strictly inside the polygon's
-    bounding box. Polygons whose box misses the box of all of a scene's points are dropped
-    first; of a candidate polygon's edges only chunks whose box reaches the point's rightward
-    ray (or touches the point, for the boundary test) can change the answer. The
-    crossing-number and on-edge tests then run on those (point, edge chunk) pairs alone, so
-    the cost follows the local geometry instead of P x V.
+    bounding box; of that polygon's edges only chunks whose box reaches the point's rightward
+    ray (or holds the point, for the boundary test) can change the answer. The crossing-number
+    and on-edge tests run on those (point, edge chunk) pairs alone (`PolygonIndex`), so the
+    cost follows the local geometry instead of P x V.
 
     Args:
         points: (B, M, 2); polygons: (B, P, V, 2) padded rings; polygon_mask: (B, P) bool.
@@ -138,54 +137,120 @@ def points_in_polygons_sparse(
     P = polygons.shape[1]
     if P == 0 or M == 0:
         out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
-        return (out, torch.zeros(B, P, dtype=torch.long, device=points.device)) if compact else out
-    pmin_all = polygons.amin(2)  # (B, P, 2)
-    pmax_all = polygons.amax(2)
-    qmin = points.amin(1)[:, None]  # (B, 1, 2)
-    qmax = points.amax(1)[:, None]
-    near = ((pmin_all < qmax) & (pmax_all > qmin)).all(-1)
-    if polygon_mask is not None:
-        near = near & polygon_mask
-    pidx, pvalid = compact_mask(near)  # (B, Pc)
-    Pc = pidx.shape[1]
-    res = torch.zeros(B, M, Pc, dtype=torch.bool, device=points.device)
+        return (out, torch.zeros(B, 0, dtype=torch.long, device=points.device)) if compact else out
+    res, cols = PolygonIndex(polygons, chunk=chunk).contains(points, polygon_mask)
+    if compact:
+        return res, cols
+    out = torch.zeros(B, M, P + 1, dtype=torch.bool, device=points.device)
+    out.scatter_(2, torch.where(cols >= 0, cols, P)[:, None, :].expand(B, M, -1), res)
+    return out[..., :P]
 
-    def finish(res: Tensor):
-        if compact:
-            return res, torch.where(pvalid, pidx, torch.full_like(pidx, -1))
-        out = torch.zeros(B, M, P, dtype=torch.bool, device=points.device)
-        out.scatter_(2, pidx[:, None, :].expand(B, M, Pc), res)
-        return out
 
-    if Pc == 0:
-        return finish(res)
-    sub = torch.gather(polygons, 1, pidx[:, :, None, None].expand(-1, -1, polygons.shape[2], 2))
-    edges, cboxes = _edge_chunks(sub, chunk)
-    pmin = torch.gather(pmin_all, 1, pidx[..., None].expand(-1, -1, 2))
-    pmax = torch.gather(pmax_all, 1, pidx[..., None].expand(-1, -1, 2))
-    px, py = points[..., 0, None], points[..., 1, None]  # (B, M, 1)
-    cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
-    cand = cand & pvalid[:, None, :]
-    b, m, p = torch.nonzero(cand, as_tuple=True)
-    if b.numel() == 0:
-        return finish(res)
-    qx, qy = points[b, m, 0], points[b, m, 1]  # (n,)
-    cb = cboxes[b, p]  # (n, C, 4)
-    hit = (cb[..., 3] >= qy[:, None]) & (cb[..., 2] <= qy[:, None]) & (cb[..., 1] >= qx[:, None])
-    pair, ci = torch.nonzero(hit, as_tuple=True)
-    e = edges[b[pair], p[pair], ci]  # (k, chunk, 4)
-    ax, ay, bx, by = e.unbind(-1)
-    x, y = qx[pair, None], qy[pair, None]
-    straddle = (ay > y) != (by > y)
-    dy = by - ay
-    safe_dy = torch.where(dy == 0, torch.ones_like(dy), dy)
-    x_cross = ax + (y - ay) * (bx - ax) / safe_dy
-    crossings = (straddle & (x < x_cross)).sum(-1)
-    cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
-    within = (x >= torch.minimum(ax, bx)) & (x <= torch.maximum(ax, bx)) & (y >= torch.minimum(ay, by)) & (y <= torch.maximum(ay, by))
-    on_edge = ((cross == 0) & within).any(-1)
-    n = b.numel()
-    count = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, crossings)
-    boundary = torch.zeros(n, dtype=torch.long, device=points.device).index_add_(0, pair, on_edge.long())
-    res[b, m, p] = (count % 2 == 1) & (boundary == 0)
-    return finish(res)
+class PolygonIndex:
+    """Padded polygon rings prepared once for many strict point-in-polygon queries.
+
+    Holds each ring's bounding box and its edges in chunks of `chunk` consecutive edges with
+    their bounding boxes, flattened so that a query gathers only the chunks that exist (a
+    ring of n vertices has ceil(n / chunk) of them, whatever the padding). With `region`,
+    only the polygons whose box meets the scene's region are kept (queries outside the region
+    are not allowed then).
+
+    Args:
+        polygons: (B, P, V, 2) rings padded by repeating their first vertex.
+        num_vertices: (B, P) vertex counts (0 for padding polygons); None: all V.
+        region: optional ((B, 2) lower, (B, 2) upper) corner of a box holding every later
+            query point.
+        chunk: edges per chunk.
+    """
+
+    def __init__(self, polygons: Tensor, num_vertices: Tensor | None = None, region: tuple[Tensor, Tensor] | None = None, chunk: int = 4) -> None:
+        B, P, V, _ = polygons.shape
+        self.P = P
+        self.chunk = chunk
+        nv = torch.full((B, P), V, dtype=torch.long, device=polygons.device) if num_vertices is None else num_vertices.long()
+        pmin, pmax = polygons.amin(2), polygons.amax(2)  # (B, P, 2)
+        if region is not None:
+            keep = ((pmin <= region[1][:, None]) & (pmax >= region[0][:, None])).all(-1) & (nv > 0)
+            self.cols, valid = compact_mask(keep)  # (B, Pk) original polygon index per column
+            polygons = torch.gather(polygons, 1, self.cols[:, :, None, None].expand(-1, -1, V, 2))
+            pmin = torch.gather(pmin, 1, self.cols[..., None].expand(-1, -1, 2))
+            pmax = torch.gather(pmax, 1, self.cols[..., None].expand(-1, -1, 2))
+            nv = torch.where(valid, torch.gather(nv, 1, self.cols), torch.zeros_like(self.cols))
+        else:
+            self.cols = torch.arange(P, device=polygons.device).expand(B, P)
+        self.shape = tuple(self.cols.shape)
+        self.pmin, self.pmax = pmin, pmax
+        edges, boxes = _edge_chunks(polygons, chunk)  # (B, Pk, C, chunk, 4), (B, Pk, C, 4)
+        self.C = edges.shape[2]
+        self.edges = edges.reshape(-1, chunk, 4)
+        self.boxes = boxes.reshape(-1, 4)
+        self.nchunks = torch.clamp((nv + chunk - 1) // chunk, min=0, max=self.C)  # (B, Pk)
+
+    def contains(self, points: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Strict interior test of every point against the masked polygons.
+
+        Args:
+            points: (B, M, 2); mask: (B, P) bool over the original polygons (None: all).
+
+        Returns:
+            (B, M, Pc) bool for the polygons that can contain a point and their (B, Pc)
+            original indices (-1 for padding columns).
+        """
+        B, P = self.shape
+        M = points.shape[1]
+        dev = points.device
+        qmin = points.amin(1)[:, None]  # (B, 1, 2)
+        qmax = points.amax(1)[:, None]
+        near = ((self.pmin < qmax) & (self.pmax > qmin)).all(-1) & (self.nchunks > 0)
+        if mask is not None:
+            near = near & torch.gather(mask, 1, self.cols)
+        pidx, pvalid = compact_mask(near)
+        Pc = pidx.shape[1]
+        res = torch.zeros(B, M, Pc, dtype=torch.bool, device=dev)
+        cols = torch.where(pvalid, torch.gather(self.cols, 1, pidx), torch.full_like(pidx, -1))
+        if Pc == 0 or M == 0:
+            return res, cols
+        pmin = torch.gather(self.pmin, 1, pidx[..., None].expand(-1, -1, 2))
+        pmax = torch.gather(self.pmax, 1, pidx[..., None].expand(-1, -1, 2))
+        px, py = points[..., 0, None], points[..., 1, None]
+        cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
+        cand = cand & pvalid[:, None, :]
+        flat = torch.nonzero(cand.flatten()).squeeze(1)  # flat (b, m, p) index, 1-D gathers are fastest
+        if flat.numel() == 0:
+            return res, cols
+        bm = torch.div(flat, Pc, rounding_mode="floor")
+        p = flat - bm * Pc
+        b = torch.div(bm, M, rounding_mode="floor")
+        poly = b * P + pidx.flatten().index_select(0, b * Pc + p)  # flat polygon index
+        q = points.reshape(-1, 2).index_select(0, bm)
+        qx, qy = q[:, 0], q[:, 1]
+        # expand each (point, polygon) pair into the polygon's real chunks; keep those whose
+        # box reaches the rightward ray from the point
+        counts = self.nchunks.flatten().index_select(0, poly)
+        pair = torch.repeat_interleave(torch.arange(flat.numel(), device=dev), counts)
+        first = torch.cumsum(counts, 0) - counts
+        flat_chunk = poly.index_select(0, pair) * self.C + (torch.arange(pair.numel(), device=dev) - first.index_select(0, pair))
+        cb = self.boxes.index_select(0, flat_chunk)  # (k, 4) xmin, xmax, ymin, ymax
+        x, y = qx.index_select(0, pair), qy.index_select(0, pair)
+        keep = (cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)
+        near_point = (cb[:, 0] <= x)[keep]  # only chunks whose box holds the point can hold it on an edge
+        pair, flat_chunk, x, y = pair[keep], flat_chunk[keep], x[keep, None], y[keep, None]
+        ax, ay, bx, by = self.edges.index_select(0, flat_chunk).unbind(-1)  # (k, chunk)
+        straddle = (ay > y) != (by > y)
+        dy = by - ay
+        safe_dy = torch.where(dy == 0, torch.ones_like(dy), dy)
+        x_cross = ax + (y - ay) * (bx - ax) / safe_dy
+        crossings = (straddle & (x < x_cross)).sum(-1)
+        n = flat.numel()
+        count = torch.zeros(n, dtype=torch.long, device=dev).index_add_(0, pair, crossings)
+        inside = count % 2 == 1
+        sel = torch.nonzero(near_point).squeeze(1)
+        if sel.numel():
+            ax, ay, bx, by, xs, ys = (v.index_select(0, sel) for v in (ax, ay, bx, by, x, y))
+            cross = (bx - ax) * (ys - ay) - (by - ay) * (xs - ax)
+            within = (xs >= torch.minimum(ax, bx)) & (xs <= torch.maximum(ax, bx)) & (ys >= torch.minimum(ay, by)) & (ys <= torch.maximum(ay, by))
+            on_edge = ((cross == 0) & within).any(-1)
+            boundary = torch.zeros(n, dtype=torch.long, device=dev).index_add_(0, pair.index_select(0, sel), on_edge.long())
+            inside = inside & (boundary == 0)
+        res.view(-1)[flat] = inside
+        return res, cols

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
-from feax.geometry.polygons import compact_mask, points_in_polygons_sparse, project_to_polyline
+from feax.geometry.polygons import PolygonIndex, compact_mask, project_to_polyline
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import (
     NUM_STATES,
@@ -158,7 +158,10 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     py = torch.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly], -1)
     polys = batch.polygons.to(dtype)
     types = batch.polygon_types
-    corners, pidx = points_in_polygons_sparse(torch.stack([px, py], -1).reshape(B, K * T * 4, 2), polys, batch.polygon_mask, compact=True)
+    corner_pts = torch.stack([px, py], -1).reshape(B, K * T * 4, 2)
+    # the footprint corners bound every query point (centre, rear axle)
+    index = PolygonIndex(polys, torch.where(batch.polygon_mask, batch.polygon_num_vertices, 0), region=(corner_pts.amin(1), corner_pts.amax(1)))
+    corners, pidx = index.contains(corner_pts, batch.polygon_mask)
     corners = corners.reshape(B, K, T, 4, -1)
     ctype = torch.where(pidx >= 0, torch.gather(types, 1, pidx.clamp(min=0)), torch.full_like(pidx, -1))[:, None, None, None, :]
     lane = (ctype == PolygonType.LANE) | (ctype == PolygonType.LANE_CONNECTOR)
@@ -171,10 +174,10 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     # centre against the route's lanes only, rear axle against intersections only
     centre = torch.stack([cx, cy], -1).reshape(B, K * T, 2)
     on_route = batch.polygon_on_route & batch.polygon_mask
-    oncoming = ~points_in_polygons_sparse(centre, polys, on_route, compact=True)[0].any(-1).reshape(B, K, T)
+    oncoming = ~index.contains(centre, on_route)[0].any(-1).reshape(B, K, T)
     inter = (types == PolygonType.INTERSECTION) & batch.polygon_mask
     rear = torch.stack([x, y], -1).reshape(B, K * T, 2)
-    in_inter = points_in_polygons_sparse(rear, polys, inter, compact=True)[0].any(-1).reshape(B, K, T)
+    in_inter = index.contains(rear, inter)[0].any(-1).reshape(B, K, T)
     return {"multiple_lanes": multiple, "non_drivable": non_drivable, "oncoming": oncoming, "in_intersection": in_inter}
 
 

@@ -101,3 +101,31 @@ def test_project_to_polyline_matches_shapely():
     ls = LineString(line)
     want = np.array([ls.project(Point(p)) for p in pts])
     np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_polygon_index_with_vertex_counts_and_region_matches_shapely():
+    from feax.geometry.polygons import PolygonIndex
+
+    rng = np.random.default_rng(5)
+    B, P = 3, 7
+    rings = [[_star(rng, int(rng.integers(3, 30)), 1, 5, rng.uniform(-6, 6, 2)) for _ in range(P)] for _ in range(B)]
+    V = max(len(r) for rs in rings for r in rs)
+    polys = np.zeros((B, P, V, 2))
+    nv = np.zeros((B, P), np.int64)
+    for b in range(B):
+        for i, r in enumerate(rings[b]):
+            polys[b, i, : len(r)] = r
+            polys[b, i, len(r) :] = r[0]
+            nv[b, i] = len(r)
+    nv[1, 3] = 0  # a padding polygon
+    pts = rng.uniform(-4, 4, (B, 500, 2))
+    t = torch.from_numpy
+    idx = PolygonIndex(t(polys), t(nv), region=(t(pts.min(1)), t(pts.max(1))))
+    res, cols = idx.contains(t(pts))
+    dense = np.zeros((B, 500, P), bool)
+    for b in range(B):
+        for j, c in enumerate(cols[b].tolist()):
+            if c >= 0:
+                dense[b, :, c] |= res[b, :, j].numpy()
+    want = np.array([[[nv[b, i] > 0 and Polygon(rings[b][i]).contains(Point(p)) for i in range(P)] for p in pts[b]] for b in range(B)])
+    assert want.sum() > 100 and (dense == want).all()
