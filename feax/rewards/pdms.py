@@ -32,6 +32,11 @@ class PDMSReward(Reward):
         dtype: scorer precision; float32 is enough for a reward and faster than the
             evaluation's float64.
         device: where to score (default: the batch's device).
+        cache_references: keep the PDM-Closed reference of every scene token scored (EP is
+            normalised by it). Scenes without a stored reference (the synthetic train split by
+            default) otherwise pay the PDM-Closed planner on every visit, which costs tens of
+            times the scoring itself; precomputing it (`feax reference` on the train split) is
+            cheaper still for a one-epoch run.
 
     Diagnostics (each (B, G)): nc, dac, ddc, ttc, ep, comfort (after the curvature check), pdms
     (training weights), pdms_v1 (the evaluation weights, same subscores but comfort without the
@@ -50,16 +55,37 @@ class PDMSReward(Reward):
         a_lat_max: float = A_LAT_MAX,
         dtype: Literal["float64", "float32"] = "float32",
         device: str | None = None,
+        cache_references: bool = True,
     ) -> None:
         super().__init__(weight)
+        self.cache_references = cache_references
+        self._references: dict[str, Tensor] = {}
         self.weights = {"ep": float(ep_weight), "ttc": float(ttc_weight), "comfort": float(comfort_weight), "ddc": float(ddc_weight)}
         self.scorer = PDMScorer(dtype=dtype, weights=self.weights, nan_policy="fail", device=device)
         self.curvature_comfort = curvature_comfort
         self.kappa_geo = float(kappa_geo)
         self.a_lat_max = float(a_lat_max)
 
+    def _with_references(self, batch: SceneBatch) -> SceneBatch:
+        """The batch with every scene's PDM-Closed reference filled in (from the cache when known)."""
+        if not self.cache_references or bool(batch.has_reference.all()):
+            return batch
+        ref = batch.reference_trajectory.clone()
+        has = batch.has_reference.clone().bool()
+        for i, tok in enumerate(batch.tokens):
+            if not has[i] and tok in self._references:
+                ref[i] = self._references[tok].to(ref)
+                has[i] = True
+        if not bool(has.all()):
+            filled = self.scorer.reference_poses(batch.replace(reference_trajectory=ref, has_reference=has))
+            for i in torch.nonzero(~has).flatten().tolist():
+                self._references[batch.tokens[i]] = filled[i].detach().cpu()
+            ref = filled.to(ref)
+        return batch.replace(reference_trajectory=ref, has_reference=torch.ones_like(batch.has_reference))
+
     @torch.no_grad()
     def forward(self, trajectories: Tensor, batch: SceneBatch) -> Tensor:
+        batch = self._with_references(batch)
         res = self.scorer.score(batch, trajectories.detach())
         base_comfort = res.comfort
         comfort = base_comfort

@@ -78,3 +78,22 @@ def test_non_finite_proposal_scores_zero():
     traj[1, 1, 3, 0] = float("nan")
     r = PDMSReward(dtype="float64")(traj, batch)
     assert r[1, 1] == 0.0 and torch.isfinite(r).all()
+
+
+def test_reference_cache_gives_the_same_reward_and_skips_the_planner(monkeypatch):
+    batch, traj = _case()
+    batch = batch.replace(has_reference=torch.zeros_like(batch.has_reference))  # as the train split
+    rew = PDMSReward(dtype="float64")
+    first = rew(traj, batch)
+    assert set(rew._references) == {"a", "b"}
+    import feax.scoring.pdm_closed as pdm_closed
+
+    calls = []
+    real = pdm_closed.pdm_closed_trajectory
+    monkeypatch.setattr(pdm_closed, "pdm_closed_trajectory", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = rew(traj, batch)
+    torch.testing.assert_close(first, again)
+    assert not calls  # every reference came from the cache
+    uncached = PDMSReward(dtype="float64", cache_references=False)(traj, batch)
+    torch.testing.assert_close(first, uncached)
+    assert calls  # without the cache the PDM-Closed planner runs
