@@ -1,13 +1,17 @@
 """Time split of one GRPO step (rollout, reward, update) at G = 8, on the grpo.yaml planner.
 
     python bench/bench_grpo.py [--config configs/grpo.yaml] [--scenes 8] [--group 8] [--repeats 3]
+                               [--data DATASET_ROOT --split train]
 
 A step is: `collect` = rollout (G stochastic DDIM chains per scene, no grad) + reward (the
 config's rewards on the final trajectories), then update = the frozen reference's BC chains +
 re-evaluated log-probs of all chains with gradients + backward + AdamW step. The baseline, run
 in the same process on the same proposals, is the float64 NAVSIM v1 evaluation scorer, so the
-reward's cost is also shown relative to plain evaluation scoring. Weights are random (the
-timings do not depend on them); scenes are hand-built straight roads with traffic.
+reward's cost is also shown relative to plain evaluation scoring (given the same references). Weights are random (the
+timings do not depend on them). Scenes: hand-built straight roads with traffic (reference
+stored), or the first batch of a dataset split with --data. Scenes without a stored PDM-Closed
+reference (the synthetic train split) pay the reference planner on their first visit; the
+warm-up step shows that cost, the timed steps hit PDMSReward's reference cache.
 Aim (issue 6): reward under 25 % of the step.
 """
 from __future__ import annotations
@@ -40,6 +44,16 @@ def write_scenes(root: Path, n: int) -> Path:
     return root
 
 
+def scored_batch(model, batch):
+    """The batch with the PDM-Closed references PDMSReward cached, so the baseline scores only."""
+    from feax.rewards import PDMSReward
+
+    for r in model.rewards:
+        if isinstance(r, PDMSReward):
+            return r._with_references(batch)
+    return batch
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "grpo.yaml"))
@@ -47,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--group", type=int, default=8, help="chains per scene G (default 8)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--data", help="dataset root to take the batch from (default: hand-built scenes)")
+    ap.add_argument("--split", default="train", help="split of --data (default train)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -56,13 +72,14 @@ def main(argv: list[str] | None = None) -> int:
     from feax.scoring.pdm import PDMScorer
 
     with tempfile.TemporaryDirectory() as tmp:
-        data = write_scenes(Path(tmp), args.scenes)
+        data = Path(args.data) if args.data else write_scenes(Path(tmp), args.scenes)
         model, dm = load_model(
             [args.config],
             overrides=[
                 "--model.init_args.il_checkpoint=null", f"--model.init_args.group_size={args.group}",
                 f"--data.init_args.root={data}", "--data.init_args.generate=false",
                 f"--data.init_args.batch_size={args.scenes}", "--trainer.logger=false",
+                f"--data.init_args.train_split={args.split}", "--data.init_args.verify_checksums=false",
             ],
         )
         dm.setup("fit")
@@ -85,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
         terms["loss"].backward()
         opt.step()
         t3 = time.perf_counter()
-        evaluation.score(batch, group.rollout.trajectories)
+        evaluation.score(scored_batch(model, batch), group.rollout.trajectories)
         t4 = time.perf_counter()
         if rep == 0:
+            first_reward = group.timing["reward"]
             continue
         parts["rollout"].append(group.timing["rollout"])
         parts["reward"].append(group.timing["reward"])
@@ -107,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         share = f"{v / step:>15.1%}" if not k.startswith("baseline") else f"{'(not in step)':>15}"
         print(f"{k:<32}{v:>10.3f} {share}")
     print(f"{'step total':<32}{step:>10.3f}")
+    print(f"reward on the first visit of these scenes (warm-up step): {first_reward:.3f} s "
+          f"({first_reward / (step - med['reward'] + first_reward):.1%} of that step; {int(batch.has_reference.sum())}/{len(batch)} scenes had a stored reference)")
     ratio = med["reward"] / med["baseline: v1 scorer float64"]
     print(f"reward / v1 float64 scoring of the same proposals: {ratio:.2f}x")
     has_pdms = any(isinstance(r, PDMSReward) for r in model.rewards)
