@@ -9,11 +9,12 @@ Two scene families:
 
 K = 8 proposals per scene (the expert and perturbations). Every configuration is timed in
 this process, so the printed ratios compare runs on the same (shared) machine; the reference
-is the same scorer called one scene at a time (B = 1). NAVSIM's own scorer is not run here:
+is the same scorer called one scene at a time (B = 1). Each row prints wall-clock and
+process-CPU throughput; on a shared machine the CPU figure is the reliable per-core one. NAVSIM's own scorer is not run here:
 its figure (about 44 proposals/s per core on dense scenes, from the issue) is quoted only to
 put the absolute numbers in context.
 
-    python bench/bench_scorer.py [--quick] [--threads 2] [--batches 1,8,32,128,512]
+    python bench/bench_scorer.py [--quick] [--threads 1] [--batches 1,8,32,128,512]
 """
 from __future__ import annotations
 
@@ -168,79 +169,88 @@ def synthetic_scenes(n: int, seed: int = 0):
 # --------------------------------------------------------------------------------------------
 # Timing
 # --------------------------------------------------------------------------------------------
-def _time(fn, repeat: int) -> float:
+def _time(fn, repeat: int) -> tuple[float, float]:
+    """Median wall seconds and median process CPU seconds of `repeat` calls (after a warm-up).
+
+    CPU time counts only this process's work, so it is the honest per-core figure on a machine
+    shared with other jobs; wall time is what a user waits.
+    """
     fn()  # warm-up (lazy matrices, allocator)
-    best = float("inf")
+    walls, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        w, c = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return sorted(walls)[repeat // 2], sorted(cpus)[repeat // 2]
 
 
 def run_family(name: str, scenes, batches, dtype: str, repeat: int, rng) -> None:
     scorer = PDMScorer(dtype=dtype)
-    pool = scenes
-    print(f"\n== {name} scenes ({dtype}); polygons/scene {np.mean([s.num_polygons for s in pool]):.0f}, "
-          f"vertices/polygon {np.mean([np.diff(s.polygon_offsets).mean() for s in pool]):.1f}, agents/scene {np.mean([s.num_agents for s in pool]):.0f}")
-    print(f"{'B':>5} {'props':>6} {'total s':>8} {'sim %':>6} {'metrics %':>9} {'props/s':>9} {'x B=1':>6} {'x NAVSIM/core':>13}")
+    threads = torch.get_num_threads()
+    print(f"\n== {name} scenes, {dtype}, {threads} thread(s): polygons/scene {np.mean([s.num_polygons for s in scenes]):.0f}, "
+          f"vertices/polygon {np.mean([np.diff(s.polygon_offsets).mean() for s in scenes]):.1f}, agents/scene {np.mean([s.num_agents for s in scenes]):.0f}")
+    print(f"{'B':>5} {'props':>6} {'wall s':>7} {'props/s':>8} {'CPU s':>7} {'props/CPU-s':>11} {'sim %':>6} {'metrics %':>9} {'x B=1':>6} {'x NAVSIM/core':>13}")
     base = None
     for B in batches:
-        chosen = [pool[i % len(pool)] for i in range(B)]
+        chosen = [scenes[i % len(scenes)] for i in range(B)]
         batch = collate_scenes(chosen)
         traj = proposals_for(chosen, rng)
-        reps = max(1, repeat if B >= 32 else repeat * 2)
-        total = _time(lambda: scorer.score(batch, traj), reps)
-        sim = _time(lambda: scorer.simulate(batch, traj), reps)
+        reps = repeat if B >= 64 else repeat + 2
+        wall, cpu = _time(lambda: scorer.score(batch, traj), reps)
+        _, sim = _time(lambda: scorer.simulate(batch, traj), reps)
         states = scorer.simulate(batch, traj)
-        metrics = _time(lambda: score_states(batch, states), reps)
-        rate = B * K / total
-        base = base or rate
-        threads = torch.get_num_threads()
-        print(f"{B:>5} {B * K:>6} {total:8.3f} {100 * sim / total:6.1f} {100 * metrics / total:9.1f} {rate:9.0f} {rate / base:6.1f} {rate / (NAVSIM_PER_CORE * threads):13.1f}")
+        _, metrics = _time(lambda: score_states(batch, states), reps)
+        per_cpu = B * K / cpu
+        base = base or per_cpu
+        print(f"{B:>5} {B * K:>6} {wall:7.3f} {B * K / wall:8.0f} {cpu:7.3f} {per_cpu:11.0f} {100 * sim / cpu:6.1f} {100 * metrics / cpu:9.1f} "
+              f"{per_cpu / base:6.1f} {per_cpu / NAVSIM_PER_CORE:13.1f}")
 
 
-def breakdown(scenes, B: int, dtype: str) -> None:
-    """Where the metric time goes, at one batch size (cProfile of one call)."""
-    import cProfile
-    import pstats
+def breakdown(scenes, B: int, dtype: str, repeat: int) -> None:
+    """CPU seconds of the scorer's parts at one batch size."""
+    from feax.scoring.pdm import collision_metrics, comfort_checks, driving_direction_compliance, ego_area_flags, raw_progress
 
     chosen = [scenes[i % len(scenes)] for i in range(B)]
     batch = collate_scenes(chosen)
     traj = proposals_for(chosen, np.random.default_rng(1))
     scorer = PDMScorer(dtype=dtype)
-    scorer.score(batch, traj)
-    prof = cProfile.Profile()
-    prof.enable()
-    scorer.score(batch, traj)
-    prof.disable()
-    print(f"\n== profile, dense B={B} ({dtype}): cumulative seconds of the scorer's parts")
-    stats = pstats.Stats(prof)
-    want = ("simulate", "ego_area_flags", "points_in_polygons_sparse", "no_at_fault_collision", "time_to_collision", "comfort_checks", "raw_progress", "driving_direction_compliance")
-    for (file, line, fn), (cc, nc, tt, ct, callers) in stats.stats.items():
-        if fn in want and "feax" in file:
-            print(f"  {fn:<32} {ct:8.3f}")
+    states = scorer.simulate(batch, traj)
+    flags = ego_area_flags(batch, states)
+    parts = {
+        "simulation (interp + fits + LQR/bicycle)": lambda: scorer.simulate(batch, traj),
+        "ego-area flags (point in polygon)": lambda: ego_area_flags(batch, states),
+        "NC + TTC (boxes)": lambda: collision_metrics(batch, states, flags),
+        "comfort (SG matmuls)": lambda: comfort_checks(states),
+        "progress (projection)": lambda: raw_progress(batch, states),
+        "DDC": lambda: driving_direction_compliance(states, flags["oncoming"]),
+    }
+    _, total = _time(lambda: scorer.score(batch, traj), repeat)
+    print(f"\n== where the time goes: dense, B = {B} ({B * K} proposals), {dtype}, CPU seconds (total {total:.3f})")
+    for name, fn in parts.items():
+        _, c = _time(fn, repeat)
+        print(f"  {name:<42} {c:7.3f}  {100 * c / total:5.1f} %")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1 gives clean per-core figures)")
     ap.add_argument("--batches", default="1,8,32,128,512")
     ap.add_argument("--quick", action="store_true", help="small batches only")
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-synthetic", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     batches = [1, 8, 32] if args.quick else [int(b) for b in args.batches.split(",")]
     rng = np.random.default_rng(0)
     dense = [dense_scene(np.random.default_rng(i), f"dense{i}") for i in range(16)]
-    print(f"torch {torch.__version__}, {args.threads} thread(s), K = {K} proposals per scene")
+    print(f"torch {torch.__version__}, K = {K} proposals per scene; NAVSIM reference: {NAVSIM_PER_CORE:.0f} proposals/s per core (quoted)")
     for dtype in ("float64", "float32"):
         run_family("dense", dense, batches, dtype, args.repeat, rng)
     if not args.no_synthetic:
         syn = synthetic_scenes(32)
         run_family("synthetic", syn, batches, "float64", args.repeat, rng)
-    breakdown(dense, max(batches), "float64")
+    breakdown(dense, max(batches), "float64", args.repeat)
 
 
 if __name__ == "__main__":

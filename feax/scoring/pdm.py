@@ -446,6 +446,8 @@ class PDMScorer:
         nan_policy: "raise": a non-finite proposal raises ValueError naming the scene token;
             "fail": it is scored 0 on every subscore and flagged in ``PDMResult.failed``.
         device: where to compute (default: the batch's device).
+        chunk_scenes: larger batches are scored this many scenes at a time (the sparse
+            intermediates of bigger chunks fall out of the CPU caches; results are the same).
     """
 
     def __init__(
@@ -454,6 +456,7 @@ class PDMScorer:
         weights: Mapping[str, float] | None = None,
         nan_policy: Literal["raise", "fail"] = "raise",
         device: str | None = None,
+        chunk_scenes: int = 32,
     ) -> None:
         if dtype not in ("float64", "float32"):
             raise ValueError(f"PDMScorer: dtype must be 'float64' or 'float32', got {dtype!r}")
@@ -467,6 +470,9 @@ class PDMScorer:
         aggregate(*(torch.zeros(1),) * 6, weights=self.weights)  # validates the sum
         self.nan_policy = nan_policy
         self.device = None if device is None else torch.device(device)
+        if chunk_scenes < 1:
+            raise ValueError(f"PDMScorer: chunk_scenes must be >= 1, got {chunk_scenes}")
+        self.chunk_scenes = int(chunk_scenes)
 
     # ---------------------------------------------------------------- inputs
     def _check(self, batch: SceneBatch, trajectories: Tensor) -> Tensor:
@@ -531,6 +537,18 @@ class PDMScorer:
             PDMResult with (B, G) scores; ``result.reference`` holds the reference's.
         """
         trajectories = self._check(batch, trajectories)
+        B, G = trajectories.shape[:2]
+        if extra_comfort is not None and tuple(extra_comfort.shape) != (B, G):
+            raise ValueError(f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}")
+        if B <= self.chunk_scenes:
+            return self._score(batch, trajectories, extra_comfort)
+        parts = []
+        for start in range(0, B, self.chunk_scenes):
+            sl = slice(start, start + self.chunk_scenes)
+            parts.append(self._score(batch.select(sl), trajectories[sl], None if extra_comfort is None else extra_comfort[sl]))
+        return _cat_results(parts)
+
+    def _score(self, batch: SceneBatch, trajectories: Tensor, extra_comfort: Tensor | None) -> PDMResult:
         dev = self.device or batch.device
         B, G = trajectories.shape[:2]
         finite = torch.isfinite(trajectories).flatten(2).all(-1)  # (B, G)
@@ -553,8 +571,6 @@ class PDMScorer:
         ep_ref = normalise_progress(ref["progress_m"], ref["nc"] * ref["dac"], ref["progress_m"], ref["nc"] * ref["dac"])
         comfort = prop["comfort"]
         if extra_comfort is not None:
-            if tuple(extra_comfort.shape) != (B, G):
-                raise ValueError(f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}")
             comfort = comfort * extra_comfort.to(dev).to(comfort.dtype)
         failed = ~finite.to(dev)
         out = {k: prop[k] for k in ("nc", "dac", "ddc", "ttc")}
@@ -578,3 +594,12 @@ class PDMScorer:
         )
 
     __call__ = score
+
+
+def _cat_results(parts: list[PDMResult]) -> PDMResult:
+    """Concatenate PDMResults of consecutive scene chunks along B."""
+    out = {}
+    for f in ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms", "progress_m", "states", "failed", "multiple_lanes", "non_drivable", "at_fault_collision"):
+        out[f] = torch.cat([getattr(p, f) for p in parts], 0)
+    ref = _cat_results([p.reference for p in parts]) if parts[0].reference is not None else None
+    return PDMResult(**out, reference=ref, weights=parts[0].weights)

@@ -241,9 +241,10 @@ def _curvature_windows(kappa: Tensor) -> Tensor:
 
 
 def _horizon_tensors(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-    """Constant (10, 10) strictly-upper / upper masks used by the closed-form composition."""
+    """Constants of the closed-form composition: S (10, 10) with S[j, k] = [j > k] (so that
+    ``(a @ S)[k] = sum_{j>k} a_j``) and the step indices 0..9."""
     ar = torch.arange(HORIZON, device=device)
-    strict_after = (ar[None, :] > ar[:, None]).to(dtype)  # [k, j] = j > k
+    strict_after = (ar[:, None] > ar[None, :]).to(dtype)
     return strict_after, ar.to(dtype)
 
 
@@ -290,15 +291,14 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
         ck = -u * k_win[:, i] * DT  # affine term on the heading error
         sum_a = ak.sum(1)
         # A = Phi_9 .. Phi_0: A01 = sum a, A12 = sum b, A02 = sum_{j>k} a_j b_k
-        a_after = (ak[:, None, :] * strict_after[None]).sum(-1)  # (M, 10): sum_{j>k} a_j
-        b_after = (bk[:, None, :] * strict_after[None]).sum(-1)
-        A02 = (a_after * bk).sum(1)
+        a_after = ak @ strict_after  # (M, 10): sum_{j>k} a_j
+        ab = a_after * bk
+        A02 = ab.sum(1)
         A12 = bk.sum(1)
-        # B = sum_k (Phi_9 .. Phi_{k+1}) Gamma, Gamma = [0, 0, dt]
-        ab_after = (a_after * bk)[:, None, :] * strict_after[None]  # pairs (j > i > k): sum over i>k of a_after(i) b_i
-        B0 = DT * ab_after.sum(-1).sum(1)
-        B1 = DT * b_after.sum(1)
-        B2 = DT * HORIZON
+        # B = sum_k (Phi_9 .. Phi_{k+1}) Gamma, Gamma = [0, 0, dt]: B0 = dt sum_i i a_after(i) b_i,
+        # B1 = dt sum_i i b_i (entry i appears for each of the i earlier k)
+        B0 = DT * (ab @ kk)
+        B1 = DT * (bk @ kk)
         g0 = (ck * a_after).sum(1)
         g1 = ck.sum(1)
         e0 = e_lat + sum_a * e_head + A02 * steer + g0
@@ -306,7 +306,7 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
         e2 = _atan2_wrap(steer)
         # Q = diag(1, 10, 0): the steering entry carries no weight
         sr_lqr = -(B0 * q0 * e0 + B1 * q1 * e1) / (B0 * q0 * B0 + B1 * q1 * B1 + LAT_R)
-        del e2, B2
+        del e2
         a_cmd = torch.where(stop, -STOP_GAIN * (vx - v_ref), a_lqr)
         sr_cmd = torch.where(stop, torch.zeros_like(sr_lqr), sr_lqr)
         # -- bicycle (4.3)

@@ -77,3 +77,19 @@ def test_float32_option_on_the_conformance_set():
     # measured: no subscore flips on this set (float32 could flip one sitting exactly on a bound)
     assert bool(same.all())
     assert (r32.pdms.double() - r64.pdms).abs().max() < 1e-5
+
+
+def test_chunked_scoring_equals_one_pass():
+    scenes = {s.token: s for s in load_scenes(DATA / "scenes")}
+    props = np.load(DATA / "proposals.npz")
+    tokens = [str(t) for t in props["tokens"]]
+    batch = collate_scenes([scenes[t] for t in tokens])
+    traj = torch.from_numpy(props["trajectories"])
+    one = PDMScorer(chunk_scenes=64).score(batch, traj)
+    chunked = PDMScorer(chunk_scenes=3).score(batch, traj)
+    for k in ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms", "failed"):
+        assert torch.equal(getattr(one, k), getattr(chunked, k)), k
+    # BLAS blocking differs with the batch size: the last bits of the states may too
+    assert torch.allclose(one.states, chunked.states, rtol=0, atol=1e-12)
+    assert torch.allclose(one.progress_m, chunked.progress_m, rtol=0, atol=1e-12)
+    assert torch.equal(one.reference.pdms, chunked.reference.pdms)
