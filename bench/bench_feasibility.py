@@ -24,24 +24,32 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT.parent / "shared" / "data" / "pdms-conformance" / "scenes"
 
 
+def _clock(device: torch.device):
+    # on a shared CPU, wall time of long calls includes time waiting for a core; the process's
+    # CPU time does not (and sums all threads); on CUDA only wall time means anything
+    return time.perf_counter if device.type == "cuda" else time.process_time
+
+
 def timer(fn, repeats: int, device: torch.device, warmup: int = 3) -> float:
-    """Median wall time of fn() in milliseconds (synchronising CUDA)."""
+    """Median time of fn() in milliseconds: wall (CUDA, synchronised) or process CPU time (CPU)."""
+    clock = _clock(device)
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
         if device.type == "cuda":
             torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
         if device.type == "cuda":
             torch.cuda.synchronize()
-        times.append((time.perf_counter() - t0) * 1e3)
+        times.append((clock() - t0) * 1e3)
     return statistics.median(times)
 
 
 def interleaved(fns, repeats: int, device: torch.device, warmup: int = 2) -> list[float]:
-    """Median ms of each fn, run round-robin so that load changes hit all of them alike."""
+    """Median ms of each fn (clock as `timer`), run round-robin so load changes hit all alike."""
+    clock = _clock(device)
     for _ in range(warmup):
         for fn in fns:
             fn()
@@ -50,11 +58,11 @@ def interleaved(fns, repeats: int, device: torch.device, warmup: int = 2) -> lis
         for i, fn in enumerate(fns):
             if device.type == "cuda":
                 torch.cuda.synchronize()
-            t0 = time.perf_counter()
+            t0 = clock()
             fn()
             if device.type == "cuda":
                 torch.cuda.synchronize()
-            times[i].append((time.perf_counter() - t0) * 1e3)
+            times[i].append((clock() - t0) * 1e3)
     return [statistics.median(t) for t in times]
 
 
@@ -159,8 +167,8 @@ def main() -> None:
     )
     K = planner.guidance_schedule.num_guided_steps
 
-    dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({args.threads} thread)"
-    print(f"device {dev_name}; config {args.config.name}; B = {B} scenes x G = {G} samples; denoiser {type(planner.denoiser).__name__}")
+    dev_name = torch.cuda.get_device_name(dev) + ", wall time" if dev.type == "cuda" else f"cpu ({args.threads} torch thread), process CPU time"
+    print(f"device {dev_name}; config {args.config.parent.name}/{args.config.name}; B = {B} scenes x G = {G} samples; denoiser {type(planner.denoiser).__name__}")
     print(f"{'item':<46}{'ms':>10}{'x denoiser fwd':>16}")
     rows = [
         ("denoiser forward, B*G rows (baseline)", t_den),
