@@ -141,3 +141,12 @@ def test_conformance_fixture_sdf_sign_agrees_with_the_exact_test(tmp_path):
         d = float(r["min_corner_sdf_m"])
         if abs(d) > 0.2:
             assert (d < 0) == (r["drivable_violation"] == "1"), r
+
+
+@pytest.mark.parametrize("module", ["feax.metrics.violations", "feax.geometry.curvature", "feax.guidance.update"])
+def test_docstring_examples(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
