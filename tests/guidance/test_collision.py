@@ -49,23 +49,24 @@ def test_random_pairs_against_shapely():
 
 
 def test_penetration_depth_is_the_minimum_translation():
-    a = torch.tensor([0.0, 0.0, 0.3, 4.0, 2.0], dtype=torch.float64)
-    b = torch.tensor([1.0, 0.8, -0.4, 3.0, 1.5], dtype=torch.float64)
-    depth = -signed_box_distance(a, b).item()
-    assert depth > 0
-    # brute force: the shortest translation of b that separates it, over many directions
-    pa = _poly(a)
-    best = math.inf
-    for ang in np.linspace(0, 2 * math.pi, 720, endpoint=False):
-        u = np.array([math.cos(ang), math.sin(ang)])
-        lo, hi = 0.0, 10.0
-        for _ in range(30):
-            mid = (lo + hi) / 2
-            moved = b.clone()
-            moved[:2] += torch.tensor(u * mid)
-            lo, hi = (lo, mid) if not pa.intersects(_poly(moved)) or pa.touches(_poly(moved)) else (mid, hi)
-        best = min(best, hi)
-    assert depth == pytest.approx(best, abs=2e-3)
+    # independent reference: the depth is the distance from the origin to the boundary of the
+    # Minkowski difference A - B (the convex hull of all vertex differences)
+    from shapely.geometry import MultiPoint, Point
+
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(300):
+        a = torch.tensor([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3), *rng.uniform(1, 5, 2)], dtype=torch.float64)
+        b = torch.tensor([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3), *rng.uniform(1, 5, 2)], dtype=torch.float64)
+        if not _poly(a).intersects(_poly(b)):
+            continue
+        pa = box_corners(a[:2], a[2], a[3], a[4]).numpy()
+        pb = box_corners(b[:2], b[2], b[3], b[4]).numpy()
+        hull = MultiPoint([tuple(p - q) for p in pa for q in pb]).convex_hull
+        depth = hull.exterior.distance(Point(0.0, 0.0))
+        assert -signed_box_distance(a, b).item() == pytest.approx(depth, abs=1e-9)
+        checked += 1
+    assert checked > 100
 
 
 def test_gradients_are_finite():
