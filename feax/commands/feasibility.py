@@ -113,10 +113,16 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
         raise FeaxError(f"proposals file {args.proposals}: token {missing[0]!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}")
-    rows = feasibility_rows([found[t] for t in tokens], traj, args.batch_size)
+    ordered = [found[t] for t in tokens]
+    rows = feasibility_rows(ordered, traj, args.batch_size)
     write_csv(args.out, rows)
     n = len(rows)
     curv = sum(r[3] for r in rows)
     drv = sum(r[4] for r in rows)
     print(f"{n} proposals of {len(tokens)} scenes: curvature violations {curv} ({100 * curv / max(n, 1):.2f} %), drivable-area violations {drv} ({100 * drv / max(n, 1):.2f} %) -> {args.out}")
+    # the paper's split by t0 ego speed
+    speed = {s.token: float((s.ego_velocity.astype(float) ** 2).sum() ** 0.5) for s in ordered}
+    for name, keep in (("0-2 m/s", lambda v: v < 2.0), (">=2 m/s", lambda v: v >= 2.0)):
+        sel = [r for r in rows if keep(speed[r[0]])]
+        print(f"  t0 speed {name:<8} {len(sel):6d} proposals, curvature violations {sum(r[3] for r in sel)}, drivable-area violations {sum(r[4] for r in sel)}")
     return 0
