@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import json
 import os
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from feax.data.scene import Scene, stack_shard, validate_arrays, write_npz
+from feax.data.scene import Scene, read_scenes, validate_arrays, write_shard
 from feax.types import PACIFICA, PolygonType
 
 # camera channels in the order of the optional `camera_paths` key
@@ -226,30 +227,22 @@ def expert_drivable_violations(scene: Scene) -> list[float]:
 
 
 def write_converted(path: str | os.PathLike, scenes: Sequence[Scene], camera_paths: Sequence[Sequence[str]] | None = None) -> Path:
-    """Write scenes as one shard (validated, atomic), adding the optional `camera_paths` key.
+    """Write scenes as one shard (validated, atomic), with the optional `camera_paths` key.
 
     `camera_paths`: per scene, 8 image paths in `CAMERA_CHANNELS` order (relative to the
     sensor root), stored as a (S, 8) str array; omitted when None.
     """
-    arrays = stack_shard(scenes)
     if camera_paths is not None:
         cams = np.asarray([[str(p) for p in row] for row in camera_paths], dtype=np.str_)
         if cams.shape != (len(scenes), len(CAMERA_CHANNELS)):
             raise ValueError(f"camera_paths must have shape ({len(scenes)}, {len(CAMERA_CHANNELS)}), got {cams.shape}")
-        arrays[CAMERA_KEY] = cams
-    return write_npz(path, arrays)
+        scenes = [dataclasses.replace(sc, camera_paths=c) for sc, c in zip(scenes, cams)]
+    return write_shard(path, scenes)
 
 
 def read_camera_paths(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """token -> (8,) str camera paths of a scene file or shard (empty dict when the key is absent)."""
-    with np.load(path, allow_pickle=False) as z:
-        if CAMERA_KEY not in z.files:
-            return {}
-        cams = z[CAMERA_KEY]
-        tokens = z["token"]
-    if tokens.ndim == 0:
-        return {str(tokens): cams.reshape(len(CAMERA_CHANNELS))}
-    return {str(t): c for t, c in zip(tokens, cams)}
+    """token -> (8,) str camera paths of a scene file or shard (scenes without them are left out)."""
+    return {sc.token: sc.camera_paths for sc in read_scenes(path) if sc.camera_paths is not None}
 
 
 def scene_from_parts(**arrays) -> Scene:

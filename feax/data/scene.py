@@ -60,6 +60,8 @@ _SPEC: dict[str, tuple[str, tuple]] = {
 _OPTIONAL: dict[str, tuple[str, tuple]] = {
     "reference_trajectory": ("float32", (NUM_AGENT_STEPS, 3)),
     "speed_limit": ("float32", ()),
+    # image paths of CAM_F0, CAM_L0, CAM_L1, CAM_L2, CAM_R0, CAM_R1, CAM_R2, CAM_B0 ("" = none)
+    "camera_paths": ("str", (8,)),
 }
 REQUIRED_KEYS = tuple(_SPEC)
 OPTIONAL_KEYS = tuple(_OPTIONAL)
@@ -111,6 +113,7 @@ class Scene:
     log_name: str = ""
     reference_trajectory: np.ndarray | None = None
     speed_limit: float = float("nan")
+    camera_paths: np.ndarray | None = None
     format_version: int = FORMAT_VERSION
 
     # ---------------------------------------------------------------------------- conversions
@@ -287,6 +290,8 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
                 v = v[:n] if axis == 0 else v[:, :n]
             if key == "reference_trajectory" and np.isnan(v).all():
                 continue  # this scene has none
+            if key == "camera_paths" and not any(str(x) for x in v):
+                continue
             one[key] = v
         scenes.append(one)
     return scenes
@@ -378,7 +383,8 @@ def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
         validate_arrays(a, None)
     out: dict[str, np.ndarray] = {}
     has_ref = any(s.reference_trajectory is not None for s in scenes)
-    keys = [k for k in REQUIRED_KEYS] + ["speed_limit"] + (["reference_trajectory"] if has_ref else [])
+    has_cams = any(s.camera_paths is not None for s in scenes)
+    keys = [k for k in REQUIRED_KEYS] + ["speed_limit"] + (["reference_trajectory"] if has_ref else []) + (["camera_paths"] if has_cams else [])
     for key in keys:
         dtype, _ = {**_SPEC, **_OPTIONAL}[key]
         vals = []
@@ -387,6 +393,8 @@ def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
                 vals.append(a[key])
             elif key == "reference_trajectory":
                 vals.append(np.full((NUM_AGENT_STEPS, 3), np.nan, np.float32))
+            elif key == "camera_paths":
+                vals.append(np.full(8, "", np.str_))
             else:  # speed_limit
                 vals.append(np.asarray(np.nan, np.float32))
         if key in _RAGGED:
@@ -398,8 +406,10 @@ def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
                 pad[axis] = (0, n - v.shape[axis])
                 padded.append(np.pad(v, pad))
             vals = padded
-        if dtype == "str":
+        if dtype == "str" and key != "camera_paths":
             out[key] = np.asarray([str(v) for v in vals], dtype=np.str_)
+        elif dtype == "str":
+            out[key] = np.stack([np.asarray(v, np.str_) for v in vals]).astype(np.str_)
         else:
             out[key] = np.stack(vals).astype(dtype, copy=False)
     out["num_vertices"] = np.asarray([a["polygon_vertices"].shape[0] for a in per], np.int64)

@@ -203,3 +203,20 @@ def test_collate_pads_and_masks():
     assert sub.tokens == ["s2", "s0"] and sub.agent_boxes.shape[0] == 2
     rep = b.repeat_interleave(2)
     assert rep.tokens[:4] == ["s0", "s0", "s1", "s1"]
+
+
+def test_camera_paths_optional_key_round_trips_in_shards(tmp_path):
+    import dataclasses
+
+    cams = np.array([f"cam_{i}.jpg" for i in range(8)], np.str_)
+    a = dataclasses.replace(straight_road_scene("with"), camera_paths=cams)
+    b = straight_road_scene("without")
+    back = read_scenes(write_shard(tmp_path / "s.npz", [a, b]))
+    np.testing.assert_array_equal(back[0].camera_paths, cams)
+    assert back[1].camera_paths is None
+    (one,) = read_scenes(write_scene(tmp_path / "one.npz", a))
+    np.testing.assert_array_equal(one.camera_paths, cams)
+    bad = a.to_arrays()
+    bad["camera_paths"] = cams[:5]
+    with pytest.raises(SceneFormatError, match="camera_paths"):
+        validate_arrays(bad)
