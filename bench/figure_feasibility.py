@@ -19,9 +19,7 @@ FIXTURE = ROOT.parent / "shared" / "data" / "pdms-conformance"
 
 
 def sdf_image(sdf: np.ndarray, window, view, limit_m: float = 8.0) -> np.ndarray:
-    """SDF (rows y, cols x) as a BGR diverging map in viz's orientation (x up, y left)."""
-    from feax.geometry.sdf import RasterWindow  # noqa: F401  (window is a RasterWindow)
-
+    """SDF (rows y, cols x) on a RasterWindow as a BGR diverging map in viz's orientation (x up, y left)."""
     h, w = view.size
     # pixel centres of the view, back to metres, then nearest SDF cell
     rows, cols = np.mgrid[0:h, 0:w]

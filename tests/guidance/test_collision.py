@@ -7,13 +7,30 @@ import torch
 from shapely.geometry import Polygon
 
 from feax.data.scene import collate_scenes
-from feax.geometry.boxes import box_corners, ego_footprint
+from feax.geometry.boxes import box_corners
 from feax.guidance import CollisionGuidance, DrivableAreaGuidance, GuidanceContext, GuidanceSchedule, guide
 from feax.guidance.collision import signed_box_distance
 from feax.guidance.update import guidance_cost
 from feax.testing import AgentSpec, straight_road_scene
 
-from .conftest import straight_plan, to_metres, to_norm
+# NAVSIM min-max statistics (feaxdrive.md section 1), as the planner's normaliser uses them
+LO = torch.tensor([-1.57, -19.68, -1.67])
+HI = torch.tensor([65.17, 22.32, 1.86])
+
+
+def to_metres(z):
+    return (z + 1) / 2 * (HI - LO) + LO
+
+
+def to_norm(m):
+    return 2 * (m - LO) / (HI - LO) - 1
+
+
+def straight_plan(speed=10.0, y=None, heading=None):
+    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
+    y = torch.zeros(8) if y is None else torch.as_tensor(y, dtype=torch.float32)
+    h = torch.zeros(8) if heading is None else torch.as_tensor(heading, dtype=torch.float32)
+    return torch.stack([speed * t, y, h], -1)
 
 
 def _poly(box):

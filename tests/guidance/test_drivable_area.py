@@ -1,5 +1,4 @@
 """DrivableAreaGuidance on hand-built roads: corner distances, trigger modes, the default schedule."""
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -12,7 +11,24 @@ from feax.guidance import DrivableAreaGuidance, GuidanceContext, GuidanceSchedul
 from feax.testing import straight_road_scene
 from feax.types import PACIFICA, PolygonType
 
-from .conftest import straight_plan, to_metres, to_norm
+# NAVSIM min-max statistics (feaxdrive.md section 1), as the planner's normaliser uses them
+LO = torch.tensor([-1.57, -19.68, -1.67])
+HI = torch.tensor([65.17, 22.32, 1.86])
+
+
+def to_metres(z):
+    return (z + 1) / 2 * (HI - LO) + LO
+
+
+def to_norm(m):
+    return 2 * (m - LO) / (HI - LO) - 1
+
+
+def straight_plan(speed=10.0, y=None, heading=None):
+    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
+    y = torch.zeros(8) if y is None else torch.as_tensor(y, dtype=torch.float32)
+    h = torch.zeros(8) if heading is None else torch.as_tensor(heading, dtype=torch.float32)
+    return torch.stack([speed * t, y, h], -1)
 
 ROAD_RIGHT, ROAD_LEFT = -1.75, 5.25  # straight_road_scene() roadblock, y extent
 

@@ -1,7 +1,6 @@
 """Violation metrics (exact polygon test vs shapely, speed buckets, DDP-style merging) and the
 `feax feasibility` report."""
 import csv
-import math
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """AdaptiveCurvatureRegulariser: zero on feasible plans, positive on zig-zags, the spec's value."""
 import math
 
-import numpy as np
 import pytest
 import torch
 
