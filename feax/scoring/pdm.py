@@ -326,14 +326,26 @@ def collision_metrics(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     vel = torch.gather(batch.agent_velocity.to(dtype), 1, aidx[..., None].expand(-1, -1, 2))
     is_agent = (types == AgentType.VEHICLE) | (types == AgentType.PEDESTRIAN) | (types == AgentType.BICYCLE)
     stopped_track = ~is_agent | (torch.hypot(vel[..., 0], vel[..., 1]) <= STOPPED_SPEED)  # (B, Nc)
-    # -- circumcircle candidates over (B, K, T, S, Nc)
+    # -- candidates: agents near the box of the K (projected) centres at (t, offset), then
+    # each proposal's circumcircle test
     t_idx = torch.arange(T, device=dev)[:, None] + offs[None, :]  # (T, S)
     bts = boxes[:, t_idx]  # (B, T, S, Nc, 5)
     rad = 0.5 * torch.hypot(bts[..., 3], bts[..., 4]) + EGO_RADIUS + 1e-6
-    dx = pcx[..., None] - bts[:, None, ..., 0]
-    dy = pcy[..., None] - bts[:, None, ..., 1]
-    cand = (dx * dx + dy * dy <= (rad * rad)[:, None]) & valid[:, t_idx][:, None]
-    b, k, t, o, n = torch.nonzero(cand, as_tuple=True)
+    ax_t, ay_t = bts[..., 0], bts[..., 1]
+    lo_x, hi_x = pcx.amin(1)[..., None], pcx.amax(1)[..., None]  # (B, T, S, 1)
+    lo_y, hi_y = pcy.amin(1)[..., None], pcy.amax(1)[..., None]
+    cand1 = (ax_t >= lo_x - rad) & (ax_t <= hi_x + rad) & (ay_t >= lo_y - rad) & (ay_t <= hi_y + rad) & valid[:, t_idx]
+    b1, t1, o1, n1 = torch.nonzero(cand1, as_tuple=True)
+    if b1.numel() == 0:
+        return ones, no_fault, ones.clone()
+    L = b1.numel()
+    b, t, o, n = (v.repeat_interleave(K) for v in (b1, t1, o1, n1))
+    k = torch.arange(K, device=dev).repeat(L)
+    dx = pcx[b, k, t, o] - ax_t[b, t, o, n]
+    dy = pcy[b, k, t, o] - ay_t[b, t, o, n]
+    r = rad[b, t, o, n]
+    close = dx * dx + dy * dy <= r * r
+    b, k, t, o, n = b[close], k[close], t[close], o[close], n[close]
     if b.numel() == 0:
         return ones, no_fault, ones.clone()
     ta = t + offs[o]  # agent step
@@ -359,26 +371,32 @@ def collision_metrics(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     rear = angle > BEHIND_ANGLE
     nc_fault = z & ~st_ego & (st_track | (~st_track & ~rear & (front | lateral)))
     nc_ok = z & ~nc_fault
-    ev_nc = torch.zeros(B, K, T, Nc, dtype=torch.bool, device=dev)
-    at_nc = ev_nc.clone()
-    at_nc[b[nc_fault], k[nc_fault], t[nc_fault], n[nc_fault]] = True
-    ev_nc[b[nc_ok], k[nc_ok], t[nc_ok], n[nc_ok]] = True
-    counted = _first_unignored(at_nc, ev_nc, dim=2)
-    value = torch.where(is_agent, 0.0, 0.5).to(dtype)[:, None, None, :]
-    nc = torch.where(counted, value, torch.ones_like(value)).amin(dim=(2, 3))
-    # -- TTC on all offsets
+    # ignore-sets, sparsely: an at-fault event counts iff its order is before the token's
+    # first not-at-fault event (one event per token and order)
+    token = (b * K + k) * Nc + n
+    big = torch.iinfo(torch.long).max
+
+    def counted(order: Tensor, fault: Tensor, ok: Tensor) -> Tensor:
+        first_ok = torch.full((B * K * Nc,), big, dtype=torch.long, device=dev)
+        first_ok.scatter_reduce_(0, token[ok], order[ok], reduce="amin")
+        return fault & (order < first_ok[token])
+
+    nc_count = counted(t, nc_fault, nc_ok)
+    value = torch.where(is_agent, 0.0, 0.5).to(dtype)[b, n]
+    nc = torch.ones(B * K, dtype=dtype, device=dev)
+    nc.scatter_reduce_(0, (b * K + k)[nc_count], value[nc_count], reduce="amin")
+    nc = nc.reshape(B, K)
+    at_fault = torch.zeros(B * K, dtype=torch.bool, device=dev)
+    at_fault[(b * K + k)[nc_count]] = True
+    # -- TTC on all offsets, events ordered by (t, offset)
     moving = sp >= TTC_MIN_SPEED
     area = (flags["multiple_lanes"] | flags["non_drivable"] | flags["in_intersection"])[b, k, t]
     ttc_fault = moving & ((angle < AHEAD_ANGLE) | (area & ~(angle > BEHIND_ANGLE)))
     ttc_ok = moving & ~ttc_fault
-    ev = t * S + o
-    at_t = torch.zeros(B, K, T * S, Nc, dtype=torch.bool, device=dev)
-    ok_t = at_t.clone()
-    at_t[b[ttc_fault], k[ttc_fault], ev[ttc_fault], n[ttc_fault]] = True
-    ok_t[b[ttc_ok], k[ttc_ok], ev[ttc_ok], n[ttc_ok]] = True
-    ttc_counted = _first_unignored(at_t, ok_t, dim=2)
-    ttc = torch.where(ttc_counted.flatten(2).any(-1), 0.0, 1.0).to(dtype)
-    return nc, counted.flatten(2).any(-1), ttc
+    ttc_count = counted(t * S + o, ttc_fault, ttc_ok)
+    ttc = torch.ones(B * K, dtype=dtype, device=dev)
+    ttc[(b * K + k)[ttc_count]] = 0.0
+    return nc, at_fault.reshape(B, K), ttc.reshape(B, K)
 
 
 def driving_direction_compliance(states: Tensor, oncoming: Tensor) -> Tensor:
