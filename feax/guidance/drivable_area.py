@@ -7,6 +7,7 @@ selects. The update itself (schedule, normalisation, clamp) is `feax.guidance.up
 """
 from __future__ import annotations
 
+from concurrent.futures import Future
 from typing import Literal
 
 import torch
@@ -75,10 +76,29 @@ class DrivableAreaGuidance(GuidanceOperator):
         w = self.window
         return f"{type(self).__name__}/sdf/{w.x_min:g},{w.x_max:g},{w.y_min:g},{w.y_max:g},{w.resolution_m:g},clip{self.clip_m:g}"
 
+    def prefetch(self, context: GuidanceContext) -> None:
+        """Start building the SDF in a background thread (OpenCV releases the GIL).
+
+        A sampling loop may call this before its unguided steps, so that the build overlaps
+        with the denoiser; `sdf()` then waits for it. Does nothing when the SDF is cached or
+        supplied in `batch.extras["sdf"]`.
+        """
+        key = self.cache_key
+        extra = context.batch.extras.get("sdf")
+        if key in context.cache or (extra is not None and tuple(extra.shape[-2:]) == self.window.shape):
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1)
+        context.cache[key] = pool.submit(drivable_sdf_batch, context.batch, self.window, self.clip_m)
+        pool.shutdown(wait=False)
+
     def sdf(self, context: GuidanceContext) -> Tensor:
         """(B, H, W) drivable SDF of the context's scenes, metres (cached per sampling call)."""
         key = self.cache_key
         cached = context.cache.get(key)
+        if isinstance(cached, Future):
+            cached = context.cache[key] = cached.result()
         if cached is None:
             extra = context.batch.extras.get("sdf")
             if extra is not None and tuple(extra.shape[-2:]) == self.window.shape:

@@ -158,3 +158,16 @@ def test_samples_read_their_own_scene():
 def test_bad_trigger_is_named():
     with pytest.raises(ValueError, match="trigger"):
         DrivableAreaGuidance(trigger="sometimes")
+
+
+def test_prefetch_builds_the_same_sdf_in_the_background(road):
+    batch, _ = road
+    op = DrivableAreaGuidance()
+    ctx = GuidanceContext(batch, torch.zeros(1, dtype=torch.long))
+    op.prefetch(ctx)
+    plan = drifting_plan(-1.0)[None]
+    eager = DrivableAreaGuidance().cost(plan, GuidanceContext(batch, torch.zeros(1, dtype=torch.long)))
+    torch.testing.assert_close(op.cost(plan, ctx), eager)
+    assert isinstance(ctx.cache[op.cache_key], torch.Tensor)
+    op.prefetch(ctx)  # already built: no new job
+    assert isinstance(ctx.cache[op.cache_key], torch.Tensor)
