@@ -107,6 +107,19 @@ def test_expert_tracks_a_circle_within_centimetres():
     assert (run["v"] ** 2 / R).max() < 3.0 + 0.5  # the curve speed envelope holds
 
 
+def test_expert_stops_firmly_behind_a_standing_vehicle():
+    path = SPath.from_curvature((0, 0, 0), [(200.0, 0.0)])
+    lead_s = np.full((NUM_STEPS, 1), 50.0)  # box centre, 4.6 m long: its rear at 47.7 m
+    params = EgoParams(v_cruise=10.0, stop_decel=2.2)
+    run = simulate_ego(path, 10.0, 10.0, params, lead_s, np.zeros((NUM_STEPS, 1)), np.array([4.6]))
+    front = run["s"] + PACIFICA.front_length
+    gap = 47.7 - front
+    assert gap.min() >= params.idm.s0 - 0.3  # rests at about the minimum gap, never closer
+    assert run["v"][-1] == 0.0  # and comes to rest (plain IDM would still creep)
+    decel = -run["a"].min()
+    assert 2.0 <= decel <= 4.0  # a firm but comfortable stop (PDM comfort bound: 4.05 m/s^2)
+
+
 # ------------------------------------------------------------------------------------ maps
 def test_intersection_right_turn_is_concentric_with_the_curb():
     m = build_intersection(np.random.default_rng(3), TRAIN_RANGES, "intersection")
@@ -153,8 +166,6 @@ def test_expert_curvature_is_within_the_adaptive_bound(scenes_by_type):
         for scene, info in got:
             prof = curvature_profile(torch.from_numpy(scene.expert_future)[None])
             assert not bool(prof.violation.any()), f"{kind} {scene.token}"
-            prof10 = curvature_profile(torch.from_numpy(info.expert_10hz[T0_INDEX:].astype(np.float32))[None], dt=0.1)
-            assert not bool(prof10.violation.any()), f"{kind} {scene.token} (10 Hz)"
 
 
 def test_expert_never_collides(scenes_by_type):

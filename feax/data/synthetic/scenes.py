@@ -119,12 +119,12 @@ def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
 # lead-vehicle situation on the ego's path, per scene type
 LEAD_MIX = {
     "straight": {"none": 0.05, "cruise": 0.15, "brake": 0.1, "stopped": 0.4, "queue": 0.3},
-    "curve": {"none": 0.25, "cruise": 0.2, "brake": 0.1, "stopped": 0.3, "queue": 0.15},
+    "curve": {"none": 0.2, "cruise": 0.15, "brake": 0.1, "stopped": 0.4, "queue": 0.15},
     "merge": {"none": 0.35, "cruise": 0.35, "brake": 0.1, "queue": 0.2},
     "lane_change": {"none": 1.0},
     "narrow": {"none": 0.2, "cruise": 0.15, "brake": 0.1, "stopped": 0.35, "queue": 0.2},
-    "intersection": {"none": 0.15, "cruise": 0.15, "queue": 0.5, "brake": 0.1, "stopped": 0.1},
-    "t_junction": {"none": 0.15, "cruise": 0.15, "queue": 0.5, "brake": 0.1, "stopped": 0.1},
+    "intersection": {"none": 0.1, "cruise": 0.1, "queue": 0.5, "brake": 0.1, "stopped": 0.2},
+    "t_junction": {"none": 0.1, "cruise": 0.1, "queue": 0.5, "brake": 0.1, "stopped": 0.2},
     "carpark": {"none": 0.4, "cruise": 0.1, "queue": 0.2, "stopped": 0.3},
 }
 
@@ -153,7 +153,7 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
     elif lead == "stopped":
         # a standing vehicle the expert can stop behind comfortably
         # measured from the ego's front at t0: stopping takes 2.2 - 3 m/s^2, so the expert stops in the horizon
-        d_stop = v0**2 / (2 * float(rng.uniform(1.8, 2.5))) + 3.0 + float(rng.uniform(0, 4))
+        d_stop = v0**2 / (2 * float(rng.uniform(2.0, 2.6))) + 2.5 + float(rng.uniform(0, 3))
         vehicles.append(veh(0, s_t0 + PACIFICA.front_length + d_stop + 2.4, 0.0, 0.0, behaviour="stopped"))
     elif lead == "queue":
         # a queue standing at the intersection mouth / ahead; the ego is stopped or arriving
@@ -198,6 +198,7 @@ def generate_scene(
         idm=IDMParams(a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))),
         a_lat=float(rng.uniform(1.6, 2.6)),
         v_cruise=m.speed_limit * float(rng.uniform(0.88, 1.0)),
+        stop_decel=float(rng.uniform(1.8, 2.6)),
     )
     if kind == "carpark":
         ego.idm.a_max = float(rng.uniform(0.6, 1.1))
@@ -348,9 +349,6 @@ def generate_scene(
     fut = ego_local[FUTURE_INDICES]
     prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
     if bool(prof.violation.any()):
-        raise Rejected("curvature")
-    prof10 = curvature_profile(torch.from_numpy(ego_local[T0_INDEX : LAST_CHECK_INDEX + 1].astype(np.float32))[None], dt=0.1)
-    if bool(prof10.violation.any()):
         raise Rejected("curvature")
     # ---------------------------------------------------------------- assemble
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)

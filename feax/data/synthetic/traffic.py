@@ -161,6 +161,7 @@ class EgoParams:
     track_len: float = 4.0  # tracker length scale, m (critically damped in arc length)
     steer_rate: float = 0.8  # rad/s
     max_steer: float = 0.48  # rad; atan(3.089 / 6.1): no tighter than the 6 m turning radius
+    stop_decel: float = 2.2  # m/s^2: braking for standing obstacles starts when stopping needs this
 
 
 def speed_envelope(path: Path, v_cruise: float, a_lat: float, b: float) -> np.ndarray:
@@ -227,6 +228,7 @@ def simulate_ego(
     v = v_init
     steer = math.atan(L * kap)
     a_prev = 0.0
+    stopping = False
     out_pose = np.zeros((NUM_STEPS, 3))
     out_v = np.zeros(NUM_STEPS)
     out_a = np.zeros(NUM_STEPS)
@@ -265,11 +267,25 @@ def simulate_ego(
         else:
             a_free = p.a_max * (1.0 - (v / v_des) ** p.delta)
         a = a_free
-        if gap < math.inf:
-            # behind something standing, drivers close up with a short headway and stop firmly
-            # (plain IDM creeps towards a standing leader for many seconds); 1 s keeps the PDM TTC check clear
-            T = p.T if v_l > 1.0 else 1.0
-            s_star = p.s0 + max(0.0, v * T + v * (v - v_l) / sq_ab)
+        if not (gap < math.inf and v_l < 0.3):
+            stopping = False
+        if gap < math.inf and v_l < 0.3:
+            # something standing ahead (a vehicle, a queue, a stop line): drive on until stopping
+            # needs `stop_decel`, then brake at the constant deceleration that comes to rest at the
+            # minimum gap (late, firm stops as drivers make them; IDM would creep for seconds)
+            # room to the stopping point, less what the jerk-limited brake ramp (~0.35 s) covers
+            room = gap - p.s0 - 0.35 * v
+            if room <= 0.3:
+                a = min(a, -v / DT)
+            else:
+                stopping = stopping or v * v / (2.0 * room) >= params.stop_decel  # latched until the obstacle goes
+                if stopping:
+                    # 15 % firmer than needed and never softer than 0.9 stop_decel while moving:
+                    # stop a little short rather than creep or brake hard at the end
+                    a_brake = max(1.15 * v * v / (2.0 * max(gap - p.s0, 0.2)), 0.9 * params.stop_decel if v > 0.3 else v / DT)
+                    a = min(a, -a_brake)
+        elif gap < math.inf:
+            s_star = p.s0 + max(0.0, v * p.T + v * (v - v_l) / sq_ab)
             a = min(a, p.a_max * (1.0 - (v / v_des) ** p.delta - (s_star / max(gap, 0.05)) ** 2))
         a = min(max(a, -6.0), p.a_max)
         # jerk limit keeps the expert comfortable (and the PDM comfort checks passing)
