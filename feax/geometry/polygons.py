@@ -161,9 +161,13 @@ class PolygonIndex:
         region: optional ((B, 2) lower, (B, 2) upper) corner of a box holding every later
             query point.
         chunk: edges per chunk.
+        bands: horizontal bands per polygon; a query at height y visits only the chunks whose
+            y-range meets y's band (the rightward ray can only cross those).
     """
 
-    def __init__(self, polygons: Tensor, num_vertices: Tensor | None = None, region: tuple[Tensor, Tensor] | None = None, chunk: int = 4) -> None:
+    def __init__(
+        self, polygons: Tensor, num_vertices: Tensor | None = None, region: tuple[Tensor, Tensor] | None = None, chunk: int = 4, bands: int = 8
+    ) -> None:
         B, P, V, _ = polygons.shape
         self.P = P
         self.chunk = chunk
@@ -185,6 +189,22 @@ class PolygonIndex:
         self.edges = edges.reshape(-1, chunk, 4)
         self.boxes = boxes.reshape(-1, 4)
         self.nchunks = torch.clamp((nv + chunk - 1) // chunk, min=0, max=self.C)  # (B, Pk)
+        # band membership: chunk c belongs to the bands its [ymin, ymax] meets; floor((y - y0) / h)
+        # is monotone in y, so a chunk holding y is always in y's band
+        self.bands = bands
+        self.y0 = pmin[..., 1]
+        h = (pmax[..., 1] - pmin[..., 1]) / bands
+        self.h = torch.where(h > 0, h, torch.ones_like(h))
+        lo = self._band(boxes[..., 2], self.y0[..., None], self.h[..., None])  # (B, Pk, C)
+        hi = self._band(boxes[..., 3], self.y0[..., None], self.h[..., None])
+        j = torch.arange(bands, device=polygons.device)[:, None]
+        real = torch.arange(self.C, device=polygons.device) < self.nchunks[..., None]  # (B, Pk, C)
+        member = (lo[..., None, :] <= j) & (hi[..., None, :] >= j) & real[..., None, :]  # (B, Pk, NB, C)
+        self.band_count = member.sum(-1).flatten()  # (B * Pk * NB,)
+        self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(0, 2)  # member chunks first
+
+    def _band(self, y: Tensor, y0: Tensor, h: Tensor) -> Tensor:
+        return torch.clamp(torch.floor((y - y0) / h), 0, self.bands - 1).long()
 
     def contains(self, points: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Strict interior test of every point against the masked polygons.
@@ -224,12 +244,16 @@ class PolygonIndex:
         poly = b * P + pidx.flatten().index_select(0, b * Pc + p)  # flat polygon index
         q = points.reshape(-1, 2).index_select(0, bm)
         qx, qy = q[:, 0], q[:, 1]
-        # expand each (point, polygon) pair into the polygon's real chunks; keep those whose
+        # expand each (point, polygon) pair into the chunks of the point's band; keep those whose
         # box reaches the rightward ray from the point
-        counts = self.nchunks.flatten().index_select(0, poly)
+        band = self._band(qy, self.y0.flatten().index_select(0, poly), self.h.flatten().index_select(0, poly))
+        pb = poly * self.bands + band
+        counts = self.band_count.index_select(0, pb)
         pair = torch.repeat_interleave(torch.arange(flat.numel(), device=dev), counts)
         first = torch.cumsum(counts, 0) - counts
-        flat_chunk = poly.index_select(0, pair) * self.C + (torch.arange(pair.numel(), device=dev) - first.index_select(0, pair))
+        slot = torch.arange(pair.numel(), device=dev) - first.index_select(0, pair)
+        local = self.band_chunks.flatten().index_select(0, pb.index_select(0, pair) * self.C + slot)
+        flat_chunk = poly.index_select(0, pair) * self.C + local
         cb = self.boxes.index_select(0, flat_chunk)  # (k, 4) xmin, xmax, ymin, ymax
         x, y = qx.index_select(0, pair), qy.index_select(0, pair)
         keep = (cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)
