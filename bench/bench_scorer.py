@@ -200,7 +200,9 @@ def run_family(name: str, scenes, batches, dtype: str, repeat: int, rng) -> None
         wall, cpu = _time(lambda: scorer.score(batch, traj), reps)
         _, sim = _time(lambda: scorer.simulate(batch, traj), reps)
         states = scorer.simulate(batch, traj)
-        _, metrics = _time(lambda: score_states(batch, states), reps)
+        n = scorer.chunk_scenes  # the scorer evaluates the metrics in chunks of scenes
+        chunks = [(batch.select(slice(i, i + n)), states[i : i + n]) for i in range(0, B, n)]
+        _, metrics = _time(lambda: [score_states(b, st) for b, st in chunks], reps)
         per_cpu = B * K / cpu
         base = base or per_cpu
         print(f"{B:>5} {B * K:>6} {wall:7.3f} {B * K / wall:8.0f} {cpu:7.3f} {per_cpu:11.0f} {100 * sim / cpu:6.1f} {100 * metrics / cpu:9.1f} "

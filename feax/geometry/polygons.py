@@ -5,6 +5,9 @@ import torch
 from torch import Tensor
 
 
+_DENSE_LIMIT = 200_000  # M * P * V above which the bounding-box-pruned version is used
+
+
 def points_in_polygons(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None) -> Tensor:
     """Crossing-number test of many points against many padded polygon rings.
 
@@ -19,6 +22,13 @@ def points_in_polygons(points: Tensor, polygons: Tensor, polygon_mask: Tensor | 
     Returns:
         (B, M, P) bool: point m strictly inside polygon p (points on an edge count as outside).
     """
+    if points.shape[1] * polygons.shape[1] * polygons.shape[2] > _DENSE_LIMIT:
+        return points_in_polygons_sparse(points, polygons, polygon_mask)  # same answer, local cost
+    return points_in_polygons_dense(points, polygons, polygon_mask)
+
+
+def points_in_polygons_dense(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None) -> Tensor:
+    """`points_in_polygons` evaluated on every (point, polygon, edge): (B, M, P) bool."""
     a = polygons.unsqueeze(1)  # (B, 1, P, V, 2)
     b = torch.roll(polygons, shifts=-1, dims=-2).unsqueeze(1)
     p = points[:, :, None, None, :]  # (B, M, 1, 1, 2)

@@ -9,7 +9,7 @@ shapely = pytest.importorskip("shapely")
 from shapely.geometry import LineString, Point, Polygon  # noqa: E402
 
 from feax.geometry.boxes import box_corners, boxes_overlap, segment_box_intersects  # noqa: E402
-from feax.geometry.polygons import points_in_polygons, points_in_polygons_sparse, project_to_polyline  # noqa: E402
+from feax.geometry.polygons import points_in_polygons, points_in_polygons_dense, points_in_polygons_sparse, project_to_polyline  # noqa: E402
 
 
 def _random_boxes(rng, n):
@@ -78,9 +78,10 @@ def test_point_in_polygon_strict_matches_shapely_and_dense():
     P = torch.from_numpy(polys)
     Q = torch.from_numpy(pts)
     sparse = points_in_polygons_sparse(Q, P, mask, chunk=4).numpy()[0]
-    dense = points_in_polygons(Q, P, mask).numpy()[0]
+    dense = points_in_polygons_dense(Q, P, mask).numpy()[0]
+    dispatched = points_in_polygons(Q, P, mask).numpy()[0]
     want = np.array([[Polygon(r).contains(Point(p)) for r in rings] for p in pts[0]])
-    assert want.any() and (sparse == want).all() and (dense == want).all()
+    assert want.any() and (sparse == want).all() and (dense == want).all() and (dispatched == want).all()
     assert not sparse[-7:-1, -1].any() and sparse[-1, -1]
 
 
