@@ -9,7 +9,7 @@ HELP = "generate the synthetic driving benchmark (train / val / test / test-hard
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from feax.data.synthetic.generate import DEFAULT_REFERENCE_SPLITS, DEFAULT_SIZES
 
-    parser.add_argument("--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v1)")
+    parser.add_argument("--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)")
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
     parser.add_argument("--val", type=int, default=DEFAULT_SIZES["val"], help="validation scenes (default %(default)s)")
     parser.add_argument("--test", type=int, default=DEFAULT_SIZES["test"], help="test scenes (default %(default)s)")

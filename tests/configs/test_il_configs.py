@@ -118,3 +118,38 @@ def test_paper_vlm_features_config(dataset, tmp_path):
         "--model.init_args.planner.init_args.encoders=[{class_path: CachedFeatureEncoder, init_args: {in_dim: 1536, out_dim: 32}}]",
     ]
     assert main(fit_args(dataset, tmp_path, "il.yaml", "paper/il.yaml", "paper/vlm_features.yaml", extra=extra)) == 0
+
+
+def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path, capsys):
+    """`feax fit` writes last.ckpt and the best-by-val/pdms checkpoint; `feax test --ckpt_path` prints the subscores;
+    `ILModule.load_from_checkpoint` rebuilds the planner from the CLI's saved config and samples identically."""
+    import torch
+
+    from feax.data.scene import collate_scenes, load_scenes
+    from feax.modules import ILModule
+
+    log = [f"--trainer.logger.init_args.save_dir={tmp_path}", "--trainer.logger.init_args.name=run"]
+    args = fit_args(dataset, tmp_path, "il.yaml", extra=log)
+    args.remove("--trainer.fast_dev_run=1")
+    args += ["--trainer.max_epochs=1", "--trainer.limit_train_batches=2", "--trainer.check_val_every_n_epoch=1", "--trainer.limit_val_batches=1"]
+    assert main(args) == 0
+    ckpts = sorted((tmp_path / "run" / "version_0" / "checkpoints").glob("*.ckpt"))
+    names = [c.name for c in ckpts]
+    assert "last.ckpt" in names and any(n.startswith("best-") for n in names), names
+    last = tmp_path / "run" / "version_0" / "checkpoints" / "last.ckpt"
+    capsys.readouterr()
+    test_args = ["test", "--config", str(CONFIGS / "il.yaml"), f"--data.init_args.root={dataset}", "--data.init_args.generate=false",
+                 "--trainer.accelerator=cpu", "--trainer.devices=1", *log, f"--ckpt_path={last}"]
+    assert main(test_args) == 0
+    printed = capsys.readouterr().out
+    for key in ("test/pdms", "test/nc", "test/dac", "test/ttc", "test/comfort", "test/ep", "test/da_violation_rate", "test/curvature_violation_rate"):
+        assert key in printed, key
+    a = ILModule.load_from_checkpoint(last, map_location="cpu")
+    b = ILModule.load_from_checkpoint(last, map_location="cpu")
+    a.eval(), b.eval()
+    from feax.data.raster import RasterConfig, bev_raster  # the BEV raster of il.yaml's datamodule
+
+    rc = RasterConfig(x_min=-16.0, x_max=47.0, y_min=-31.5, y_max=31.5, resolution_m=1.0)
+    scenes = load_scenes(dataset / "test")[:3]
+    batch = collate_scenes(scenes, [{"bev": bev_raster(s, rc)} for s in scenes])
+    assert torch.equal(a.plan(batch), b.plan(batch))

@@ -73,7 +73,9 @@ def test_default_root_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("FEAX_DATA", str(tmp_path / "x"))
     assert default_data_root() == tmp_path / "x"
     monkeypatch.delenv("FEAX_DATA")
-    assert default_data_root().name == "synthetic-v1"
+    from feax.data.synthetic.generate import GENERATOR_VERSION
+
+    assert default_data_root().name == f"synthetic-v{GENERATOR_VERSION}"
 
 
 def test_bev_extras(folder):

@@ -258,3 +258,16 @@ def test_overfits_16_scenes(param):
         mean_plan = batch.expert_future[..., :2].mean(0, keepdim=True)  # the best condition-blind plan
         blind = (mean_plan - batch.expert_future[..., :2]).norm(dim=-1).mean()
         assert ade < 0.2 * blind, (ade, blind)
+
+
+def test_guided_sampling_works_under_inference_mode():
+    """Lightning evaluates under torch.inference_mode(); guidance still differentiates its cost there."""
+    batch = scenes(2)
+    op = PullLeft(target=3.0)
+    p = small_planner("x0", guidance=[op])
+    noise = p.initial_noise(batch, 1)
+    ref = p.sample(batch, 1, noise=noise)
+    with torch.inference_mode():
+        got = p.sample(batch.to("cpu"), 1, noise=noise.clone())
+    assert len(op.calls) == 6  # 3 guided steps per call, both calls
+    torch.testing.assert_close(got, ref)

@@ -12,12 +12,12 @@ from feax.data.synthetic.manifest import read_manifest
 
 def test_generate_command_writes_splits_report_and_pictures(tmp_path, capsys):
     out = tmp_path / "syn"
-    rc = main(["generate", "--out", str(out), "--train", "10", "--val", "2", "--test", "3", "--test-hard", "2",
+    rc = main(["generate", "--out", str(out), "--train", "10", "--val", "2", "--test", "1", "--test-hard", "2",
                "--seed", "5", "--shard-size", "4", "--workers", "1", "--reference-splits", "test", "--report",
                "--report-splits", "train", "--pictures", "1", "--no-progress"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "train 10, val 2, test 3, test-hard 2 scenes" in text and "rejected drafts:" in text
+    assert "train 10, val 2, test 1, test-hard 2 scenes" in text and "rejected drafts:" in text
     assert "# Dataset report: train (10 scenes)" in text
     man = read_manifest(out)
     assert man.complete and [e.count for e in man.shards["train"]] == [4, 4, 2]

@@ -214,13 +214,13 @@ def test_test_hard_split_has_narrower_lanes_than_train():
 
 
 # ------------------------------------------------------------------------------------ datasets
-SIZES = {"train": 80, "val": 6, "test": 6, "test-hard": 6}
+SIZES = {"train": 40, "val": 4, "test": 4, "test-hard": 4}
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("syn") / "a"
-    generate_dataset(root, SIZES, seed=3, shard_size=20, workers=1, progress=False, reference_splits=())
+    generate_dataset(root, SIZES, seed=3, shard_size=10, workers=1, progress=False, reference_splits=())
     return root
 
 
@@ -228,9 +228,16 @@ def _all_bytes(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_every_scene_type_appears_in_the_train_split(dataset):
-    kinds = {scene_kind(s) for e in read_manifest(dataset).shards["train"] for s in read_scenes(dataset / e.file)}
-    assert kinds == set(SCENE_TYPES)
+def test_every_scene_type_appears_in_the_train_split_in_the_mix_proportions(dataset):
+    from collections import Counter
+
+    from feax.data.synthetic.scenes import SCENE_MIX
+
+    kinds = Counter(scene_kind(s) for e in read_manifest(dataset).shards["train"] for s in read_scenes(dataset / e.file))
+    assert set(kinds) == set(SCENE_TYPES)
+    n = sum(kinds.values())
+    for k, p in SCENE_MIX.items():
+        assert abs(kinds[k] - n * p / sum(SCENE_MIX.values())) <= 2.0, (k, kinds[k])
 
 
 def test_manifest_counts_checksums_and_stats(dataset):
@@ -250,7 +257,7 @@ def test_manifest_counts_checksums_and_stats(dataset):
 def test_same_seed_gives_the_same_bytes(dataset, tmp_path):
     other = tmp_path / "b"
     # a different worker count must not change anything
-    generate_dataset(other, SIZES, seed=3, shard_size=20, workers=2, progress=False, reference_splits=())
+    generate_dataset(other, SIZES, seed=3, shard_size=10, workers=2, progress=False, reference_splits=())
     assert _all_bytes(other) == _all_bytes(dataset)
 
 
@@ -265,13 +272,13 @@ def test_resume_after_interruption_keeps_finished_shards(dataset, tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        generate_dataset(root, SIZES, seed=3, shard_size=20, workers=1, progress=False, reference_splits=(), on_shard=stop_after_two)
+        generate_dataset(root, SIZES, seed=3, shard_size=10, workers=1, progress=False, reference_splits=(), on_shard=stop_after_two)
     man = read_manifest(root)
     assert not man.complete and len(man.shards["train"]) == 2
     first = root / man.shards["train"][0].file
     stamp = first.stat().st_mtime_ns
     os.utime(first, ns=(stamp - 10**9, stamp - 10**9))  # mark it: a rewrite would change the time
-    generate_dataset(root, SIZES, seed=3, shard_size=20, workers=1, progress=False, reference_splits=())
+    generate_dataset(root, SIZES, seed=3, shard_size=10, workers=1, progress=False, reference_splits=())
     assert first.stat().st_mtime_ns == stamp - 10**9
     assert _all_bytes(root) == _all_bytes(dataset)
 
@@ -288,10 +295,10 @@ def test_corrupted_shard_is_detected_on_load(dataset, tmp_path):
     with pytest.raises(DatasetIntegrityError, match=r"val/shard-00000\.npz: checksum mismatch"):
         split_shard_files(root, "val")
     # a corrupted shard is regenerated (same bytes) by rerunning generate
-    generate_dataset(root, SIZES, seed=3, shard_size=20, workers=1, progress=False, reference_splits=())
+    generate_dataset(root, SIZES, seed=3, shard_size=10, workers=1, progress=False, reference_splits=())
     assert _all_bytes(root) == _all_bytes(dataset)
 
 
 def test_other_seed_in_the_same_folder_is_refused(dataset):
     with pytest.raises(DatasetIntegrityError, match="seed 3"):
-        generate_dataset(dataset, SIZES, seed=4, shard_size=20, workers=1, progress=False, reference_splits=())
+        generate_dataset(dataset, SIZES, seed=4, shard_size=10, workers=1, progress=False, reference_splits=())

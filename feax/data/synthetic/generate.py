@@ -1,7 +1,8 @@
 """Generate a synthetic dataset folder: splits of shards, manifest with checksums, train stats.
 
-Shard k of split X is a pure function of (seed, X, k, shard size): every scene slot draws its
-scene type from its own seed, a rejected draft is redrawn from the next attempt's seed, and
+Shard k of split X is a pure function of (seed, X, k, shard size): every scene slot gets its
+scene type from a low-discrepancy sequence through the mix, a rejected draft is redrawn from the
+next attempt's seed (same type), and
 shards are written byte-deterministically, so the same seed gives the same bytes on any machine
 and with any number of worker processes. The manifest is rewritten after every shard; a rerun
 skips shards whose file matches the manifest checksum (resume after interruption).
@@ -30,7 +31,7 @@ from feax.data.synthetic.manifest import (
 )
 
 GENERATOR = "feax.data.synthetic"
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"  # bump whenever the same seed would give different scenes
 MAX_ATTEMPTS = 40
 DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 # PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
@@ -71,15 +72,19 @@ def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_s
     torch.set_num_threads(1)
     ranges = _ranges(split)
     kinds = list(SCENE_MIX)
-    p = np.array([SCENE_MIX[k] for k in kinds])
-    p = p / p.sum()
+    cdf = np.cumsum([SCENE_MIX[k] for k in kinds])
+    cdf = cdf / cdf[-1]
     scenes: list[Scene] = []
     reasons: Counter = Counter()
     drafts = 0
     code = _split_code(split)
+    # scene types by a golden-ratio (low-discrepancy) sequence through the mix: every split holds
+    # the mix's proportions closely and every type within a few dozen consecutive slots
+    phase = float(np.random.default_rng([seed, code]).random())
     for j in range(count):
         slot = shard * shard_size + j
-        kind = kinds[int(np.random.default_rng([seed, code, slot]).choice(len(kinds), p=p))]
+        u = (phase + slot * 0.6180339887498949) % 1.0
+        kind = kinds[min(int(np.searchsorted(cdf, u, side="right")), len(kinds) - 1)]
         assert kind in SCENE_TYPES
         token = f"syn{GENERATOR_VERSION}-{split}-{slot:06d}"
         for attempt in range(MAX_ATTEMPTS):

@@ -119,7 +119,7 @@ def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
 # lead-vehicle situation on the ego's path, per scene type
 LEAD_MIX = {
     "straight": {"none": 0.05, "cruise": 0.15, "brake": 0.1, "stopped": 0.4, "queue": 0.3},
-    "curve": {"none": 0.2, "cruise": 0.15, "brake": 0.1, "stopped": 0.4, "queue": 0.15},
+    "curve": {"none": 0.3, "cruise": 0.2, "brake": 0.1, "stopped": 0.25, "queue": 0.15},
     "merge": {"none": 0.35, "cruise": 0.35, "brake": 0.1, "queue": 0.2},
     "lane_change": {"none": 1.0},
     "narrow": {"none": 0.2, "cruise": 0.15, "brake": 0.1, "stopped": 0.35, "queue": 0.2},
