@@ -9,7 +9,7 @@ log-probs) and `chain_log_prob` (the log-probability of a given chain under the 
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal, Sequence
 
 import torch
@@ -321,7 +321,16 @@ class DiffusionPlanner(nn.Module):
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
         """
-        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guidance)["final"]
+        guide = guidance and len(self.guidance) > 0
+        if guide and torch.is_inference_mode_enabled():
+            # guidance differentiates the operators' costs, which inference mode forbids (Lightning
+            # evaluates under it by default): leave it and work on ordinary copies of the inputs
+            with torch.inference_mode(False):
+                batch = _ordinary_copy(batch)
+                noise = None if noise is None else noise.clone()
+                final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=True)["final"]
+                return self.normalizer.denormalize(self._clamp(final))
+        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guide)["final"]
         return self.normalizer.denormalize(self._clamp(final))
 
     @torch.no_grad()
@@ -381,3 +390,15 @@ class DiffusionPlanner(nn.Module):
     def fit_normalizer(self, stats: object) -> None:
         """Take the datamodule's train-split ranges (normalization "datamodule"; others ignore it)."""
         self.normalizer.fit_stats(stats)
+
+
+def _ordinary_copy(batch: SceneBatch) -> SceneBatch:
+    """Clone every tensor of a batch (turns inference-mode tensors into ordinary ones)."""
+    changes = {}
+    for f in fields(batch):
+        v = getattr(batch, f.name)
+        if isinstance(v, Tensor):
+            changes[f.name] = v.clone()
+        elif isinstance(v, dict):
+            changes[f.name] = {k: x.clone() for k, x in v.items()}
+    return batch.replace(**changes)

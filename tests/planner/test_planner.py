@@ -267,7 +267,11 @@ def test_guided_sampling_works_under_inference_mode():
     p = small_planner("x0", guidance=[op])
     noise = p.initial_noise(batch, 1)
     ref = p.sample(batch, 1, noise=noise)
+    from feax.planner import _ordinary_copy
+
     with torch.inference_mode():
-        got = p.sample(batch.to("cpu"), 1, noise=noise.clone())
+        inf_batch = _ordinary_copy(batch)  # cloned inside inference mode: inference tensors, as a Lightning loop hands them
+        assert inf_batch.expert_future.is_inference()
+        got = p.sample(inf_batch, 1, noise=noise.clone())
     assert len(op.calls) == 6  # 3 guided steps per call, both calls
     torch.testing.assert_close(got, ref)
