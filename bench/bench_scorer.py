@@ -209,7 +209,7 @@ def run_family(name: str, scenes, batches, dtype: str, repeat: int, rng) -> None
               f"{per_cpu / base:6.1f} {per_cpu / NAVSIM_PER_CORE:13.1f}")
 
 
-def breakdown(scenes, B: int, dtype: str, repeat: int) -> None:
+def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> None:
     """CPU seconds of the scorer's parts at one batch size."""
     from feax.scoring.pdm import collision_metrics, comfort_checks, driving_direction_compliance, ego_area_flags, raw_progress
 
@@ -217,18 +217,26 @@ def breakdown(scenes, B: int, dtype: str, repeat: int) -> None:
     batch = collate_scenes(chosen)
     traj = proposals_for(chosen, np.random.default_rng(1))
     scorer = PDMScorer(dtype=dtype)
-    states = scorer.simulate(batch, traj)
-    flags = ego_area_flags(batch, states)
+    n = scorer.chunk_scenes  # parts are timed on the chunks the scorer itself uses
+    chunks = []
+    for i in range(0, B, n):
+        b, tr = batch.select(slice(i, i + n)), traj[i : i + n]
+        st = scorer.simulate(b, tr)
+        chunks.append((b, tr, st, ego_area_flags(b, st)))
+
+    def over(fn):
+        return lambda: [fn(*c) for c in chunks]
+
     parts = {
-        "simulation (interp + fits + LQR/bicycle)": lambda: scorer.simulate(batch, traj),
-        "ego-area flags (point in polygon)": lambda: ego_area_flags(batch, states),
-        "NC + TTC (boxes)": lambda: collision_metrics(batch, states, flags),
-        "comfort (SG matmuls)": lambda: comfort_checks(states),
-        "progress (projection)": lambda: raw_progress(batch, states),
-        "DDC": lambda: driving_direction_compliance(states, flags["oncoming"]),
+        "simulation (interp + fits + LQR/bicycle)": over(lambda b, tr, st, fl: scorer.simulate(b, tr)),
+        "ego-area flags (point in polygon)": over(lambda b, tr, st, fl: ego_area_flags(b, st)),
+        "NC + TTC (boxes)": over(lambda b, tr, st, fl: collision_metrics(b, st, fl)),
+        "comfort (SG matmuls)": over(lambda b, tr, st, fl: comfort_checks(st)),
+        "progress (projection)": over(lambda b, tr, st, fl: raw_progress(b, st)),
+        "DDC": over(lambda b, tr, st, fl: driving_direction_compliance(st, fl["oncoming"])),
     }
     _, total = _time(lambda: scorer.score(batch, traj), repeat)
-    print(f"\n== where the time goes: dense, B = {B} ({B * K} proposals), {dtype}, CPU seconds (total {total:.3f})")
+    print(f"\n== where the time goes: {name}, B = {B} ({B * K} proposals), {dtype}, CPU seconds (total {total:.3f})")
     for name, fn in parts.items():
         _, c = _time(fn, repeat)
         print(f"  {name:<42} {c:7.3f}  {100 * c / total:5.1f} %")
@@ -241,18 +249,22 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="small batches only")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-synthetic", action="store_true")
+    ap.add_argument("--breakdown-only", action="store_true", help="only the per-part split at the largest batch")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     batches = [1, 8, 32] if args.quick else [int(b) for b in args.batches.split(",")]
     rng = np.random.default_rng(0)
     dense = [dense_scene(np.random.default_rng(i), f"dense{i}") for i in range(16)]
     print(f"torch {torch.__version__}, K = {K} proposals per scene; NAVSIM reference: {NAVSIM_PER_CORE:.0f} proposals/s per core (quoted)")
-    for dtype in ("float64", "float32"):
-        run_family("dense", dense, batches, dtype, args.repeat, rng)
-    if not args.no_synthetic:
-        syn = synthetic_scenes(32)
-        run_family("synthetic", syn, batches, "float64", args.repeat, rng)
+    syn = None if args.no_synthetic else synthetic_scenes(32)
+    if not args.breakdown_only:
+        for dtype in ("float64", "float32"):
+            run_family("dense", dense, batches, dtype, args.repeat, rng)
+        if syn is not None:
+            run_family("synthetic", syn, batches, "float64", args.repeat, rng)
     breakdown(dense, max(batches), "float64", args.repeat)
+    if syn is not None:
+        breakdown(syn, max(batches), "float64", args.repeat, "synthetic")
 
 
 if __name__ == "__main__":
