@@ -173,10 +173,18 @@ class PolygonIndex:
         chunk: edges per chunk.
         bands: horizontal bands per polygon; a query at height y visits only the chunks whose
             y-range meets y's band (the rightward ray can only cross those).
+        convex_max: convex rings with at most this many vertices use the direct test
+            (strictly left of every edge), which needs no boundary pass.
     """
 
     def __init__(
-        self, polygons: Tensor, num_vertices: Tensor | None = None, region: tuple[Tensor, Tensor] | None = None, chunk: int = 4, bands: int = 8
+        self,
+        polygons: Tensor,
+        num_vertices: Tensor | None = None,
+        region: tuple[Tensor, Tensor] | None = None,
+        chunk: int = 4,
+        bands: int = 8,
+        convex_max: int = 12,
     ) -> None:
         B, P, V, _ = polygons.shape
         self.P = P
@@ -212,6 +220,24 @@ class PolygonIndex:
         member = (lo[..., None, :] <= j) & (hi[..., None, :] >= j) & real[..., None, :]  # (B, Pk, NB, C)
         self.band_count = member.sum(-1).flatten()  # (B * Pk * NB,)
         self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(0, 2)  # member chunks first
+        # convex rings of at most `convex_max` vertices take a direct test: strictly inside iff
+        # strictly left of every (oriented) edge; zero-length edges (padding, repeats) are skipped
+        Vk = polygons.shape[2]
+        nxt = torch.roll(polygons, shifts=-1, dims=-2)
+        e = nxt - polygons  # (B, Pk, V, 2)
+        turn = e[..., 0] * torch.roll(e, -1, -2)[..., 1] - e[..., 1] * torch.roll(e, -1, -2)[..., 0]
+        vid = torch.arange(Vk, device=polygons.device)
+        real_e = vid < nv[..., None]
+        turn = torch.where(real_e, turn, torch.zeros_like(turn))
+        area2 = (polygons[..., 0] * nxt[..., 1] - nxt[..., 0] * polygons[..., 1]).sum(-1)  # twice the signed area
+        orient = torch.sign(area2)  # +1 counter-clockwise
+        self.convex = ((turn * orient[..., None] >= 0).all(-1) & (orient != 0) & (nv >= 3) & (nv <= convex_max)).flatten()
+        vc = int(nv.flatten()[self.convex].max()) if bool(self.convex.any()) else 0
+        self.VC = vc
+        if vc:
+            ce = torch.cat([polygons[:, :, :vc], nxt[:, :, :vc]], -1)  # (B, Pk, vc, 4); edges past nv are zero-length
+            self.convex_edges = ce.reshape(-1, vc, 4)
+            self.orient = orient.flatten()
 
     def _band(self, y: Tensor, y0: Tensor, h: Tensor) -> Tensor:
         return torch.clamp(torch.floor((y - y0) / h), 0, self.bands - 1).long()
@@ -253,6 +279,21 @@ class PolygonIndex:
         b = torch.div(bm, M, rounding_mode="floor")
         poly = b * P + pidx.flatten().index_select(0, b * Pc + p)  # flat polygon index
         q = points.reshape(-1, 2).index_select(0, bm)
+        if self.VC:
+            conv = self.convex.index_select(0, poly)
+            ci = torch.nonzero(conv).squeeze(1)
+            if ci.numel():
+                ax, ay, bx, by = self.convex_edges.index_select(0, poly.index_select(0, ci)).unbind(-1)  # (nc, VC)
+                qc = q.index_select(0, ci)
+                x, y = qc[:, 0, None], qc[:, 1, None]
+                cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+                o = self.orient.index_select(0, poly.index_select(0, ci))[:, None]
+                degenerate = (ax == bx) & (ay == by)
+                res.view(-1)[flat.index_select(0, ci)] = ((cross * o > 0) | degenerate).all(-1)
+            gi = torch.nonzero(~conv).squeeze(1)
+            if gi.numel() == 0:
+                return res, cols
+            flat, poly, q = flat.index_select(0, gi), poly.index_select(0, gi), q.index_select(0, gi)
         qx, qy = q[:, 0], q[:, 1]
         # expand each (point, polygon) pair into the chunks of the point's band; keep those whose
         # box reaches the rightward ray from the point

@@ -130,3 +130,38 @@ def test_polygon_index_with_vertex_counts_and_region_matches_shapely():
                 dense[b, :, c] |= res[b, :, j].numpy()
     want = np.array([[[nv[b, i] > 0 and Polygon(rings[b][i]).contains(Point(p)) for i in range(P)] for p in pts[b]] for b in range(B)])
     assert want.sum() > 100 and (dense == want).all()
+
+
+def test_convex_fast_path_matches_shapely():
+    from shapely.geometry import MultiPoint
+
+    from feax.geometry.polygons import PolygonIndex
+
+    rng = np.random.default_rng(6)
+    rings = []
+    for i in range(12):
+        hull = np.asarray(MultiPoint(rng.uniform(-5, 5, (int(rng.integers(3, 12)), 2))).convex_hull.exterior.coords)[:-1]
+        if i % 2:
+            hull = hull[::-1]  # clockwise
+        if i % 3 == 0:
+            hull = np.insert(hull, 1, hull[1], axis=0)  # a repeated vertex (zero-length edge)
+        rings.append(hull)
+    rings.append(np.array([[0, 0], [4, 0], [4, 3], [0, 3]], float))
+    V = max(len(r) for r in rings)
+    polys = np.zeros((1, len(rings), V, 2))
+    nv = np.zeros((1, len(rings)), np.int64)
+    for i, r in enumerate(rings):
+        polys[0, i, : len(r)] = r
+        polys[0, i, len(r) :] = r[0]
+        nv[0, i] = len(r)
+    pts = np.concatenate([rng.uniform(-6, 6, (1, 2000, 2)), np.array([[[0, 0], [2, 0], [4, 1.5], [2, 1.5]]])], 1)
+    idx = PolygonIndex(torch.from_numpy(polys), torch.from_numpy(nv))
+    assert bool(idx.convex.all())
+    res, cols = idx.contains(torch.from_numpy(pts))
+    got = np.zeros((pts.shape[1], len(rings)), bool)
+    for j, c in enumerate(cols[0].tolist()):
+        if c >= 0:
+            got[:, c] = res[0, :, j].numpy()
+    want = np.array([[Polygon(r).contains(Point(p)) for r in rings] for p in pts[0]])
+    assert want.sum() > 200 and (got == want).all()
+    assert got[-4:, -1].tolist() == [False, False, False, True]  # boundary points are outside
