@@ -31,6 +31,10 @@ class CurvatureFeasibilityReward(Reward):
         kappa_geo: geometric bound, 1/m (Pacifica: 0.166).
         a_lat_max: lateral-acceleration limit of the speed-adaptive bound, m/s^2.
         dt: seconds between planned poses.
+        min_speed_mps: points slower than this are not checked (0: every point, the paper's
+            definition). At near-zero speed, centimetre wiggles of the smoothed positions give
+            |kappa| far above kappa_geo, so most stopped or creeping plans (and, with the
+            sampling noise of a stochastic rollout, most low-speed rollouts) count as violations.
 
     Diagnostics: ``violation`` (B, G) 0/1, ``max_excess_ratio`` (B, G) max_i |kappa_i| / kappa_adp_i.
     """
@@ -44,6 +48,7 @@ class CurvatureFeasibilityReward(Reward):
         kappa_geo: float = KAPPA_GEO,
         a_lat_max: float = A_LAT_MAX,
         dt: float = POSE_DT,
+        min_speed_mps: float = 0.0,
     ) -> None:
         super().__init__(weight)
         if mode not in ("binary", "graded"):
@@ -56,6 +61,7 @@ class CurvatureFeasibilityReward(Reward):
         self.kappa_geo = float(kappa_geo)
         self.a_lat_max = float(a_lat_max)
         self.dt = float(dt)
+        self.min_speed_mps = float(min_speed_mps)
 
     @torch.no_grad()
     def forward(self, trajectories: Tensor, batch: SceneBatch) -> Tensor:
@@ -66,11 +72,13 @@ class CurvatureFeasibilityReward(Reward):
             kappa_geo=self.kappa_geo,
             a_lat_max=self.a_lat_max,
         )
-        ratio = (prof.kappa.abs() / prof.bound).amax(-1)  # (B, G)
-        violation = prof.violation.to(trajectories.dtype)
+        checked = prof.speed >= self.min_speed_mps  # (B, G, H)
+        ratio = torch.where(checked, prof.kappa.abs() / prof.bound, torch.zeros_like(prof.kappa)).amax(-1)  # (B, G)
+        violating = ((prof.kappa.abs() > prof.bound) & checked).any(-1)
+        violation = violating.to(trajectories.dtype)
         self.diagnostics = {"violation": violation, "max_excess_ratio": ratio}
         if self.mode == "binary":
             return 1.0 - violation
         graded = (1.0 - (ratio - 1.0).clamp(min=0.0) / self.tolerance).clamp(0.0, 1.0)
         # the strict-inequality violation flag decides feasibility, so r = 1 exactly when feasible
-        return torch.where(prof.violation, graded, torch.ones_like(graded)).to(trajectories.dtype)
+        return torch.where(violating, graded, torch.ones_like(graded)).to(trajectories.dtype)

@@ -79,3 +79,12 @@ def test_drivable_area_reward_ignores_lanes_and_padding():
     traj = torch.stack([_straight(10.0, 3.5), _straight(10.0, 3.5)]).unsqueeze(1)  # (2, 1, 8, 3)
     r = DrivableAreaReward()(traj, batch)
     assert r.tolist() == [[0.0], [1.0]]
+
+
+def test_curvature_reward_min_speed_skips_slow_points():
+    # R = 3 m at 2 m/s violates; R = 3 m at 4 m/s violates too (bound 0.166 < 1/3)
+    traj = torch.stack([_arc(3.0, 1.0), _arc(3.0, 2.0)]).unsqueeze(0)
+    batch = collate_scenes([straight_road_scene()])
+    assert CurvatureFeasibilityReward()(traj, batch).tolist() == [[0.0, 0.0]]
+    # checking only points at >= 3 m/s: the 2 m/s arc is no longer judged, the 4 m/s one still is
+    assert CurvatureFeasibilityReward(min_speed_mps=3.0)(traj, batch).tolist() == [[1.0, 0.0]]
