@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -54,14 +55,24 @@ HARD_RANGES = MapRanges(
 )
 
 
-@dataclass
 class Stream:
-    """A lane sequence traffic can drive: its dense path and the lane polygon ids it covers."""
+    """A lane sequence traffic can drive: its dense path (built on first use), speed limit, kind.
 
-    path: Path
-    speed_limit: float
-    kind: str  # "same" (ego direction), "oncoming", "cross", "ego" (the ego's own route)
-    lateral_clear: float = 0.0  # free lateral space at the right of the lane (parking strips)
+    kind: "same" (ego direction), "oncoming", "cross" or "ego" (the ego's own path).
+    """
+
+    def __init__(self, path: Path | None, speed_limit: float, kind: str, make: Callable[[], Path] | None = None) -> None:
+        self._path = path
+        self._make = make
+        self.speed_limit = speed_limit
+        self.kind = kind
+
+    @property
+    def path(self) -> Path:
+        # most junction movements never get a vehicle: their concatenated paths are built lazily
+        if self._path is None:
+            self._path = self._make()
+        return self._path
 
 
 @dataclass
@@ -449,9 +460,9 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
         if ai == a_in:
             continue
         for ji2, jo2, pth in pths:
-            full = incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2))
             opp = abs(((ai - a_in) % (2 * math.pi)) - math.pi) < 1e-6
-            m.streams.append(Stream(full, speed, "oncoming" if opp else "cross"))
+            make = (lambda ai=ai, ji2=ji2, pth=pth, ao=ao, jo2=jo2: incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2)))
+            m.streams.append(Stream(None, speed, "oncoming" if opp else "cross", make=make))
     # leaving lanes of the exit arm carry same-direction traffic ahead of the ego
     for j in range(n):
         if j != jo:

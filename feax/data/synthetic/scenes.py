@@ -216,8 +216,7 @@ def generate_scene(
         k = next(i for i, st in enumerate(m.streams) if st.kind == "same" and float(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5)
         vehicles.append(Vehicle(stream=k, s=m.tags["obstacle_s"], v=0.0, v_des=0.0, behaviour="stopped"))
     s_init = max(2.0, s_t0 - 1.5 * v_init)
-    paths = [st.path for st in m.streams]
-    poses, speeds, arc = simulate_vehicles(vehicles, paths)
+    poses, speeds, arc = simulate_vehicles(vehicles, _StreamPaths(m))
     lead_idx = [i for i, a in enumerate(vehicles) if a.stream == 0]
     s_lead = np.zeros((NUM_STEPS, len(lead_idx)))
     if lead_idx:
@@ -291,6 +290,13 @@ def generate_scene(
         s_win = np.arange(max(0.0, s_now - 6.0), min(m.route.length, s_now + max(40.0, 5.0 * m.speed_limit + 15.0)), 1.0)
         corridor = m.route.at(s_win)[:, :2]
         mv = [n for n in range(len(boxes)) if movable[n]]
+        if mv and len(corridor):
+            # only movers that come near the corridor's bounding box need the point test
+            lo, hi = corridor.min(0), corridor.max(0)
+            reach = PACIFICA.half_width + 0.35 + np.hypot(B[0, mv, 3], B[0, mv, 4]) / 2
+            ctr = B[T0_INDEX:, mv, :2]
+            out = np.maximum(np.maximum(lo - ctr, ctr - hi), 0.0)
+            mv = [n for n, r_, d_ in zip(mv, reach, np.hypot(out[..., 0], out[..., 1]).min(0)) if d_ <= r_]
         if mv and len(corridor):
             Bm = B[T0_INDEX:, mv]
             cs, sn = np.cos(Bm[..., 2]), np.sin(Bm[..., 2])
@@ -412,6 +418,16 @@ def generate_scene(
     info.tags["path_length"] = float(ego_run["s"][LAST_CHECK_INDEX] - ego_run["s"][T0_INDEX])
     info.tags["num_agents"] = float(len(agent_idx))
     return scene, info
+
+
+class _StreamPaths:
+    """paths[k] = m.streams[k].path, built only for the streams that carry vehicles."""
+
+    def __init__(self, m: SceneMap) -> None:
+        self.m = m
+
+    def __getitem__(self, k: int):
+        return self.m.streams[int(k)].path
 
 
 def _check_drivable(poses: np.ndarray, drivable: list[np.ndarray]) -> None:

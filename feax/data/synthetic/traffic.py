@@ -116,18 +116,32 @@ def simulate_vehicles(vehicles: list[Vehicle], paths: list[Path]) -> tuple[np.nd
     s_hist = np.zeros((NUM_STEPS, N))
     v_hist = np.zeros((NUM_STEPS, N))
     braking = np.zeros(N, bool)
+    # loop invariants (the same arithmetic as inside the loop, hoisted)
+    half_len = 0.5 * (L[li] + L)
+    sq_ab = 2.0 * np.sqrt(pa * pb)
+    v_des_safe = np.maximum(v_des, 0.1)
+    any_brake, any_hold = bool(brake.any()), bool((stopped | hold).any())
+    no_brake_stop = v_after < 0.05
     for i in range(NUM_STEPS):
         t = TIMES[i]
         s_hist[i], v_hist[i] = s, v
-        gap = np.where(has_lead, s[li] - s - 0.5 * (L[li] + L), np.inf)
-        a = idm_accel(v, v_des, gap, np.where(has_lead, v[li], 0.0), pa, pb, ps0, pT)
-        braking |= brake & (t >= t_event)
-        a = np.where(braking & (v > v_after), np.minimum(a, -decel), a)
-        a = np.where(braking & (v <= v_after) & (v_after < 0.05), np.minimum(a, 0.0), a)
-        held = stopped | (hold & (t < t_go))
-        a = np.where(held, 0.0, np.clip(a, -8.0, 3.0))
-        v_new = np.maximum(v + a * DT, 0.0)
-        v_new = np.where(held, 0.0, v_new)
+        gap = np.where(has_lead, s[li] - s - half_len, np.inf)
+        # IDM (as `idm_accel`)
+        vp = np.maximum(v, 0.0)
+        s_star = ps0 + np.maximum(0.0, vp * pT + vp * (vp - np.where(has_lead, v[li], 0.0)) / sq_ab)
+        inter = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+        a = pa * ((1.0 - (vp / v_des_safe) ** 4.0) - inter)
+        if any_brake:
+            braking |= brake & (t >= t_event)
+            a = np.where(braking & (v > v_after), np.minimum(a, -decel), a)
+            a = np.where(braking & (v <= v_after) & no_brake_stop, np.minimum(a, 0.0), a)
+        if any_hold:
+            held = stopped | (hold & (t < t_go))
+            a = np.where(held, 0.0, np.clip(a, -8.0, 3.0))
+            v_new = np.where(held, 0.0, np.maximum(v + a * DT, 0.0))
+        else:
+            a = np.clip(a, -8.0, 3.0)
+            v_new = np.maximum(v + a * DT, 0.0)
         s = s + 0.5 * (v + v_new) * DT
         v = v_new
     poses = np.zeros((NUM_STEPS, N, 3))
