@@ -35,7 +35,6 @@ class MapRanges:
     shoulder: tuple[float, float] = (0.0, 1.0)
     junction_shoulder: tuple[float, float] = (0.5, 1.5)
     traffic_density: float = 1.0  # scales the number of traffic vehicles
-    lead_gap: tuple[float, float] = (8.0, 45.0)
 
 
 TRAIN_RANGES = MapRanges()
@@ -51,7 +50,6 @@ HARD_RANGES = MapRanges(
     shoulder=(0.0, 0.3),
     junction_shoulder=(0.2, 0.5),
     traffic_density=1.8,
-    lead_gap=(6.0, 25.0),
 )
 
 
