@@ -192,7 +192,10 @@ def _first_unignored(atfault: Tensor, notfault: Tensor, dim: int) -> Tensor:
 
 
 def no_at_fault_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-    """NC of pdms.md section 6.
+    """NC of pdms.md section 6, evaluated densely on every (trajectory, step, agent).
+
+    The readable reference of `collision_metrics` (which the scorer uses): the tests check
+    that both agree.
 
     Args:
         batch: B scenes; states: (B, K, 41, 11); flags: from `ego_area_flags`.
@@ -238,7 +241,10 @@ def no_at_fault_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Te
 
 
 def time_to_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor]) -> Tensor:
-    """TTC of pdms.md section 8: (B, K, 41, 11) -> (B, K) in {0, 1}."""
+    """TTC of pdms.md section 8, densely: (B, K, 41, 11) -> (B, K) in {0, 1}.
+
+    The readable reference of `collision_metrics` (which the scorer uses).
+    """
     B, K, T, _ = states.shape
     dtype = states.dtype
     N = batch.agent_boxes.shape[2]

@@ -303,10 +303,8 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
         g1 = ck.sum(1)
         e0 = e_lat + sum_a * e_head + A02 * steer + g0
         e1 = _atan2_wrap(e_head + A12 * steer + g1)
-        e2 = _atan2_wrap(steer)
-        # Q = diag(1, 10, 0): the steering entry carries no weight
+        # Q = diag(1, 10, 0): the (wrapped) steering entry of the free response carries no weight
         sr_lqr = -(B0 * q0 * e0 + B1 * q1 * e1) / (B0 * q0 * B0 + B1 * q1 * B1 + LAT_R)
-        del e2
         a_cmd = torch.where(stop, -STOP_GAIN * (vx - v_ref), a_lqr)
         sr_cmd = torch.where(stop, torch.zeros_like(sr_lqr), sr_lqr)
         # -- bicycle (4.3)
