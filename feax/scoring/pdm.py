@@ -564,17 +564,7 @@ class PDMScorer:
         B, G = trajectories.shape[:2]
         if extra_comfort is not None and tuple(extra_comfort.shape) != (B, G):
             raise ValueError(f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}")
-        if B <= self.chunk_scenes:
-            return self._score(batch, trajectories, extra_comfort)
-        parts = []
-        for start in range(0, B, self.chunk_scenes):
-            sl = slice(start, start + self.chunk_scenes)
-            parts.append(self._score(batch.select(sl), trajectories[sl], None if extra_comfort is None else extra_comfort[sl]))
-        return _cat_results(parts)
-
-    def _score(self, batch: SceneBatch, trajectories: Tensor, extra_comfort: Tensor | None) -> PDMResult:
         dev = self.device or batch.device
-        B, G = trajectories.shape[:2]
         finite = torch.isfinite(trajectories).flatten(2).all(-1)  # (B, G)
         if not bool(finite.all()):
             bad = torch.nonzero(~finite)
@@ -586,8 +576,14 @@ class PDMScorer:
                 )
             trajectories = torch.where(finite[..., None, None], trajectories, torch.zeros_like(trajectories))
         sbatch = batch if dev == batch.device else batch.to(device=dev)
+        # the simulation amortises per-op overhead over the whole batch; the metrics run per
+        # chunk of scenes so that their sparse intermediates stay in cache
         states = self.simulate(sbatch, trajectories)
-        m = score_states(sbatch, states)
+        if B <= self.chunk_scenes:
+            m = score_states(sbatch, states)
+        else:
+            parts = [score_states(sbatch.select(slice(i, i + self.chunk_scenes)), states[i : i + self.chunk_scenes]) for i in range(0, B, self.chunk_scenes)]
+            m = {k: torch.cat([p[k] for p in parts], 0) for k in parts[0]}
         ref = {k: v[:, :1] for k, v in m.items()}
         prop = {k: v[:, 1:] for k, v in m.items()}
         mult = prop["nc"] * prop["dac"]
@@ -618,12 +614,3 @@ class PDMScorer:
         )
 
     __call__ = score
-
-
-def _cat_results(parts: list[PDMResult]) -> PDMResult:
-    """Concatenate PDMResults of consecutive scene chunks along B."""
-    out = {}
-    for f in ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms", "progress_m", "states", "failed", "multiple_lanes", "non_drivable", "at_fault_collision"):
-        out[f] = torch.cat([getattr(p, f) for p in parts], 0)
-    ref = _cat_results([p.reference for p in parts]) if parts[0].reference is not None else None
-    return PDMResult(**out, reference=ref, weights=parts[0].weights)
