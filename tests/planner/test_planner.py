@@ -233,7 +233,7 @@ def test_planner_config_errors():
 
 
 # ----------------------------------------------------------------------------------- overfitting
-@pytest.mark.parametrize("param", ["x0", "eps"])
+@pytest.mark.parametrize("param", ["x0", pytest.param("eps", marks=pytest.mark.slow)])
 def test_overfits_16_scenes(param):
     """Loss on a fixed set of 16 scenes falls by 10x, and x0 mode then plans close to the expert."""
     torch.manual_seed(0)
