@@ -24,3 +24,16 @@ class FeaxCLI(LightningCLI):
         # raise instead of printing the whole usage: `feax.cli.main` turns it into one line
         kwargs.setdefault("parser_kwargs", {"exit_on_error": False})
         super().__init__(*args, **kwargs)
+
+    def _parse_ckpt_path(self) -> None:
+        """Model settings: the user's config wins over the checkpoint's stored hyperparameters.
+
+        LightningCLI parses a checkpoint's hyperparameters *over* the parsed config, so
+        ``feax test --config il.yaml --ckpt_path X`` would silently evaluate X's training-time
+        settings (e.g. without the guidance the YAML asks for). Here the checkpoint supplies the
+        model only when no model was configured; its weights load either way.
+        """
+        sub = self.config.get("subcommand")
+        if sub and self.config[sub].get("model") is not None:
+            return
+        super()._parse_ckpt_path()
