@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import torch
 from torch import Tensor
 
 from feax.geometry.curvature import A_LAT_MAX, BINOMIAL_5, EPS_V, KAPPA_GEO, curvature_loss, curvature_profile
@@ -28,6 +29,11 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         smoothing: smoothing kernel taps (default binomial [1, 4, 6, 4, 1]); null for none.
         include_current_pose: prepend the t0 pose before estimating curvature.
         dt: seconds between planned poses.
+        min_speed_mps: ignore points slower than this (m/s). 0 (default) is the paper's form.
+            Near-standstill plans have centimetre steps whose curvature is enormous, so on data
+            with many stops the paper form can dominate the x0 loss (see docs/planner.md).
+        max_excess: cap of the per-point curvature excess (1/m) and lateral-acceleration
+            excess (m/s^2) before squaring; None (default) is the paper's form.
     """
 
     def __init__(
@@ -40,6 +46,8 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         smoothing: Sequence[float] | None = BINOMIAL_5,
         include_current_pose: bool = False,
         dt: float = POSE_DT,
+        min_speed_mps: float = 0.0,
+        max_excess: float | None = None,
     ) -> None:
         super().__init__(weight)
         self.kappa_geo = float(kappa_geo)
@@ -49,6 +57,8 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         self.smoothing = None if smoothing is None else tuple(float(k) for k in smoothing)
         self.include_current_pose = bool(include_current_pose)
         self.dt = float(dt)
+        self.min_speed_mps = float(min_speed_mps)
+        self.max_excess = None if max_excess is None else float(max_excess)
 
     def forward(self, x0: Tensor, batch: SceneBatch | None = None) -> Tensor:
         """Unweighted L_cur averaged over the batch.
@@ -69,4 +79,14 @@ class AdaptiveCurvatureRegulariser(Regulariser):
             a_lat_max=self.a_lat_max,
             eps_v=self.eps_v,
         )
-        return curvature_loss(profile, self.a_lat_max, self.lateral_acceleration_term).mean()
+        if self.min_speed_mps <= 0 and self.max_excess is None:
+            return curvature_loss(profile, self.a_lat_max, self.lateral_acceleration_term).mean()
+        keep = (profile.speed >= self.min_speed_mps).to(profile.excess.dtype)
+        excess = profile.excess
+        lat = torch.relu(profile.lateral_acceleration - self.a_lat_max)
+        if self.max_excess is not None:
+            excess, lat = excess.clamp_max(self.max_excess), lat.clamp_max(self.max_excess)
+        loss = (keep * excess**2).mean(-1)
+        if self.lateral_acceleration_term:
+            loss = loss + (keep * lat**2).mean(-1)
+        return loss.mean()
