@@ -217,7 +217,7 @@ def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> N
     batch = collate_scenes(chosen)
     traj = proposals_for(chosen, np.random.default_rng(1))
     scorer = PDMScorer(dtype=dtype)
-    n = scorer.chunk_scenes  # parts are timed on the chunks the scorer itself uses
+    n = scorer.chunk_scenes  # metric parts are timed on the chunks the scorer itself uses
     chunks = []
     for i in range(0, B, n):
         b, tr = batch.select(slice(i, i + n)), traj[i : i + n]
@@ -228,7 +228,7 @@ def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> N
         return lambda: [fn(*c) for c in chunks]
 
     parts = {
-        "simulation (interp + fits + LQR/bicycle)": over(lambda b, tr, st, fl: scorer.simulate(b, tr)),
+        "simulation (interp + fits + LQR/bicycle)": lambda: scorer.simulate(batch, traj),  # one pass, as in score()
         "ego-area flags (point in polygon)": over(lambda b, tr, st, fl: ego_area_flags(b, st)),
         "NC + TTC (boxes)": over(lambda b, tr, st, fl: collision_metrics(b, st, fl)),
         "comfort (SG matmuls)": over(lambda b, tr, st, fl: comfort_checks(st)),
