@@ -42,6 +42,7 @@ def main() -> None:
     p = np.array([SCENE_MIX[k] for k in kinds])
     rng = np.random.default_rng(0)
     t_all = time.perf_counter()
+    c_all = time.process_time()
     made = 0
     for i in range(args.scenes):
         kind = kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
@@ -53,18 +54,26 @@ def main() -> None:
             pass
         per_type[kind].append(time.perf_counter() - t)
     dt1 = time.perf_counter() - t_all
+    cpu1 = time.process_time() - c_all
     rate1 = made / dt1
     print(f"\n1. one core: {made} scenes in {dt1:.2f} s = {rate1:.1f} scenes/s/core ({1000 / rate1:.2f} ms/scene); "
           f"aim 200 scenes/s/core -> ratio {rate1 / 200:.2f}")
+    print(f"   CPU time {cpu1:.2f} s = {made / cpu1:.1f} scenes per CPU-second (what one free core would do; "
+          f"wall/CPU {dt1 / cpu1:.2f} shows the contention)")
     for k in kinds:
         if per_type[k]:
             print(f"   {k:13s} {1000 * np.mean(per_type[k]):6.2f} ms/draft  ({len(per_type[k])} drafts)")
     # 2. the real pipeline with worker processes
     out = tempfile.mkdtemp(prefix="feax-bench-gen-")
     try:
+        import resource
+
         t = time.perf_counter()
+        ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         generate_dataset(out, {"train": args.scenes}, seed=0, shard_size=50, workers=args.workers, progress=False, reference_splits=())
         dt2 = time.perf_counter() - t
+        ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu2 = (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime)
     finally:
         shutil.rmtree(out, ignore_errors=True)
     rate2 = args.scenes / dt2
@@ -72,6 +81,10 @@ def main() -> None:
     print(f"\n2. generate_dataset, {args.workers} workers: {args.scenes} scenes in {dt2:.2f} s = {rate2:.1f} scenes/s "
           f"({rate2 / args.workers:.1f} per worker); projected 20,000 train scenes: {proj:.0f} s = {proj / 60:.1f} min "
           f"(target 5 min -> ratio {proj / 300:.2f}); parallel efficiency vs step 1: {rate2 / (args.workers * rate1):.2f}")
+    if args.workers > 1 and cpu2 > 0:
+        per_cpu = args.scenes / cpu2
+        print(f"   worker CPU time {cpu2:.2f} s = {per_cpu:.1f} scenes per CPU-second (incl. shard writing and checksums); "
+              f"on {args.workers} free cores 20,000 scenes would take {20000 / (per_cpu * args.workers) / 60:.1f} min")
     # 3. PDM-Closed reference cost relative to the scene
     if args.reference:
         from feax.data.synthetic.generate import add_reference
