@@ -50,45 +50,6 @@ def points_in_polygons_dense(points: Tensor, polygons: Tensor, polygon_mask: Ten
     return inside
 
 
-def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Arc length of the closest point on a polyline (shapely ``LineString.project``).
-
-    Per segment the projection parameter is clamped to [0, 1]; the segment of minimum distance
-    wins, the first one on ties.
-
-    Args:
-        points: (B, Q, 2) query points.
-        polyline: (B, L, 2) vertices in order (padding after the last valid vertex).
-        mask: (B, L) bool of valid vertices (a prefix); None: all valid.
-
-    Returns:
-        (B, Q) arc length from the first vertex, metres (0 for a polyline of fewer than 2
-        valid vertices).
-    """
-    a = polyline[:, :-1]  # (B, L-1, 2)
-    seg = polyline[:, 1:] - a
-    seg_len2 = (seg * seg).sum(-1)  # (B, L-1)
-    seg_len = seg_len2.sqrt()
-    start = torch.cat([seg_len.new_zeros(seg_len.shape[0], 1), torch.cumsum(seg_len, 1)[:, :-1]], 1)
-    rel = points[:, :, None, :] - a[:, None]  # (B, Q, L-1, 2)
-    safe = torch.where(seg_len2 > 0, seg_len2, torch.ones_like(seg_len2))
-    t = ((rel * seg[:, None]).sum(-1) / safe[:, None]).clamp(0.0, 1.0)
-    t = torch.where(seg_len2[:, None] > 0, t, torch.zeros_like(t))
-    closest = rel - t[..., None] * seg[:, None]
-    dist2 = (closest * closest).sum(-1)
-    if mask is not None:
-        seg_ok = mask[:, 1:] & mask[:, :-1]
-        dist2 = torch.where(seg_ok[:, None], dist2, torch.full_like(dist2, float("inf")))
-    if dist2.shape[-1] == 0:
-        return points.new_zeros(points.shape[:2])
-    idx = dist2.argmin(-1, keepdim=True)  # first minimum
-    along = torch.gather(start[:, None].expand_as(t), -1, idx) + torch.gather(t * seg_len[:, None], -1, idx)
-    out = along.squeeze(-1)
-    if mask is not None:
-        out = torch.where(mask.sum(1, keepdim=True) >= 2, out, torch.zeros_like(out))
-    return out
-
-
 def _edge_chunks(polygons: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
     """Split padded rings into chunks of `chunk` edges with their bounding boxes.
 

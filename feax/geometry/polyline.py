@@ -36,7 +36,7 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
         mask: (B, L) bool valid vertices; a segment is valid when both ends are.
 
     Returns:
-        PolylineProjection of (B, M) tensors. Differentiable in `points` almost everywhere.
+        PolylineProjection of (B, M) tensors (arc length 0 on a polyline without a valid segment). Differentiable in `points` almost everywhere.
     """
     a, b = polyline[:, :-1], polyline[:, 1:]  # (B, L-1, 2)
     seg = b - a
@@ -64,4 +64,7 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     dist = torch.where(d2_sel > 1e-18, d2_sel.clamp_min(1e-18).sqrt(), torch.zeros_like(d2_sel))
     lateral = torch.sign(cross) * dist
     tangent = torch.atan2(seg_sel[..., 1], seg_sel[..., 0])
+    if mask is not None:  # a polyline of fewer than 2 valid vertices has no segment: arc length 0
+        has_segment = (mask[:, :-1] & mask[:, 1:]).any(-1, keepdim=True)
+        arc = torch.where(has_segment, arc, torch.zeros_like(arc))
     return PolylineProjection(arc_length=arc, lateral=lateral, distance=dist, tangent=tangent, segment=idx)

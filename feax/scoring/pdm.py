@@ -15,7 +15,8 @@ import torch
 from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
-from feax.geometry.polygons import PolygonIndex, compact_mask, project_to_polyline
+from feax.geometry.polygons import PolygonIndex, compact_mask
+from feax.geometry.polyline import project_to_polyline
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import (
     NUM_STATES,
@@ -426,7 +427,7 @@ def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
     ends = states[:, :, [0, -1]]  # (B, K, 2, 11)
     th = ends[..., 2]
     c = torch.stack([ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1)
-    proj = project_to_polyline(c.reshape(B, K * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask)
+    proj = project_to_polyline(c.reshape(B, K * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask).arc_length
     proj = proj.reshape(B, K, 2)
     return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
 

@@ -9,7 +9,8 @@ shapely = pytest.importorskip("shapely")
 from shapely.geometry import LineString, Point, Polygon  # noqa: E402
 
 from feax.geometry.boxes import box_corners, boxes_overlap, segment_box_intersects  # noqa: E402
-from feax.geometry.polygons import points_in_polygons, points_in_polygons_dense, points_in_polygons_sparse, project_to_polyline  # noqa: E402
+from feax.geometry.polygons import points_in_polygons, points_in_polygons_dense, points_in_polygons_sparse  # noqa: E402
+from feax.geometry.polyline import project_to_polyline  # noqa: E402
 
 
 def _random_boxes(rng, n):
@@ -98,7 +99,7 @@ def test_project_to_polyline_matches_shapely():
     padded = np.concatenate([line, np.repeat(line[-1:], 5, 0)])
     mask = np.arange(35) < 30
     pts = rng.uniform(line.min(0) - 3, line.max(0) + 3, (200, 2))
-    got = project_to_polyline(torch.from_numpy(pts[None]), torch.from_numpy(padded[None]), torch.from_numpy(mask[None])).numpy()[0]
+    got = project_to_polyline(torch.from_numpy(pts[None]), torch.from_numpy(padded[None]), torch.from_numpy(mask[None])).arc_length.numpy()[0]
     ls = LineString(line)
     want = np.array([ls.project(Point(p)) for p in pts])
     np.testing.assert_allclose(got, want, atol=1e-9)
