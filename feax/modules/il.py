@@ -177,10 +177,13 @@ class ILModule(pl.LightningModule):
 
 
 class PlanningScore(Metric):
-    """Mean PDMS and subscores of one plan per scene (NAVSIM v1, `feax.scoring.PDMScorer`).
+    """PDMS, subscores and failure causes of one plan per scene (NAVSIM v1).
 
-    compute() returns {"pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"}: means over scenes, in
-    [0, 1] (the paper's "DA viol." is 1 - dac).
+    Scores with the shared `feax.scoring.PDMScorer` and accumulates with the PDMS torchmetrics
+    of `feax.metrics.pdms` (sum states: exact under DDP). compute() returns {"pdms", "nc",
+    "dac", "ddc", "ttc", "ep", "comfort"} (means over scored scenes, in [0, 1]), "num_scenes",
+    "num_failed", and the failure causes of score-zero scenes as "zero_rate",
+    "zero_drivable_area", "zero_collision", "zero_both", "zero_other".
 
     Args:
         scorer_dtype: "float64" (reference precision) or "float32".
@@ -188,27 +191,33 @@ class PlanningScore(Metric):
 
     higher_is_better = True
     full_state_update = False
-    NAMES = ("pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort")
 
     def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        from feax.metrics.pdms import PDMSFailureCauses, PDMSMetrics
         from feax.scoring.pdm import PDMScorer
 
         self.scorer = PDMScorer(dtype=scorer_dtype, nan_policy="fail")
-        for name in self.NAMES:
-            self.add_state(name, torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        self.scores = PDMSMetrics()
+        self.causes = PDMSFailureCauses()
 
     def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
         """trajectories: (B, H, 3) one plan per scene, metres / radians."""
         res = self.scorer.score(batch, trajectories[:, None].detach())
-        for name in self.NAMES:
-            setattr(self, name, getattr(self, name) + getattr(res, name)[:, 0].double().sum().to(self.count.device))
-        self.count += trajectories.shape[0]
+        self.scores.update(res)
+        self.causes.update(res)
 
     def compute(self) -> dict[str, Tensor]:
-        n = self.count.clamp(min=1)
-        return {name: (getattr(self, name) / n).float() for name in self.NAMES}
+        out = {k: v.float() for k, v in self.scores.compute().items()}
+        for k, v in self.causes.compute().items():
+            if k != "num_scored":
+                out[k if k.startswith("zero") else f"zero_{k}"] = v.float()
+        return out
+
+    def reset(self) -> None:
+        super().reset()
+        self.scores.reset()
+        self.causes.reset()
 
 
 def _violations_by_speed_base():
