@@ -182,8 +182,8 @@ class PlanningScore(Metric):
     Scores with the shared `feax.scoring.PDMScorer` and accumulates with the PDMS torchmetrics
     of `feax.metrics.pdms` (sum states: exact under DDP). compute() returns {"pdms", "nc",
     "dac", "ddc", "ttc", "ep", "comfort"} (means over scored scenes, in [0, 1]), "num_scenes",
-    "num_failed", and the failure causes of score-zero scenes as "zero_rate",
-    "zero_drivable_area", "zero_collision", "zero_both", "zero_other".
+    "num_failed", "num_zero" (score-zero scenes), "zero_rate", and the shares of the score-zero
+    scenes by cause: "zero_drivable_area", "zero_collision", "zero_both", "zero_other".
 
     Args:
         scorer_dtype: "float64" (reference precision) or "float32".
@@ -211,7 +211,7 @@ class PlanningScore(Metric):
         out = {k: v.float() for k, v in self.scores.compute().items()}
         for k, v in self.causes.compute().items():
             if k != "num_scored":
-                out[k if k.startswith("zero") else f"zero_{k}"] = v.float()
+                out[k if k in ("zero_rate", "num_zero") else f"zero_{k}"] = v.float()
         return out
 
     def reset(self) -> None:
