@@ -207,7 +207,8 @@ class GRPOModule(ILModule):
                 f"IL checkpoint {str(p)!r} not found: GRPO post-trains an imitation-learned planner, so run the IL stage "
                 f"first (`feax fit --config configs/il.yaml`) or point model.init_args.il_checkpoint at its checkpoint"
             )
-        ckpt = torch.load(p, map_location="cpu", weights_only=False)
+        # weights only: loading an IL checkpoint never executes pickled code
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
         state = ckpt.get("state_dict") if isinstance(ckpt, dict) else None
         if not isinstance(state, dict):
             raise ValueError(f"IL checkpoint {str(p)!r} has no 'state_dict': is it a Lightning checkpoint of ILModule?")
