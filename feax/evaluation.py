@@ -580,7 +580,7 @@ def _plans_of(pl_module: pl.LightningModule, batch: SceneBatch, outputs: Any) ->
 
 @dataclass(order=True)
 class _Candidate:
-    key: tuple[float, str]
+    key: tuple[float, int]  # (-pdms, -row): larger is worse; ties keep the earlier row
     batch: SceneBatch = field(compare=False)
     plan: Tensor = field(compare=False)
     info: dict = field(compare=False)
@@ -633,7 +633,7 @@ class ResultsWriter(pl.Callback):
     def _reset(self) -> None:
         self._rows: list[dict[str, Any]] = []
         self._plans: list[np.ndarray] = []
-        self._worst: list[_Candidate] = []  # max-heap by -pdms via negated keys
+        self._worst: list[_Candidate] = []  # min-heap on key: its root is the least bad scene kept
         self._scorer = None
 
     def resolve_dir(self, trainer: pl.Trainer) -> Path:
@@ -653,13 +653,14 @@ class ResultsWriter(pl.Callback):
 
             self._scorer = PDMScorer(nan_policy="fail")
         rows = scene_rows(batch, plan, scores, scorer=self._scorer, speed_edges=self.speed_edges)
+        first = len(self._rows)
         self._rows.extend(rows)
         self._plans.append(plan.detach().float().cpu().numpy())
         if self.num_worst:
             for b, r in enumerate(rows):
                 pd = r["pdms"] if r["valid"] else -1.0
-                # keep the num_worst lowest PDMS; ties broken by token for determinism
-                cand = _Candidate((-pd, r["token"]), None, None, {})  # type: ignore[arg-type]
+                # keep the num_worst lowest PDMS (failed first); among ties the earliest scenes
+                cand = _Candidate((-pd, -(first + b)), None, None, {})  # type: ignore[arg-type]
                 if len(self._worst) < self.num_worst or cand.key > self._worst[0].key:
                     cand.batch = batch.select([b]).to(device="cpu")
                     cand.plan = plan[b].detach().float().cpu()
@@ -697,7 +698,9 @@ class ResultsWriter(pl.Callback):
         self.summary = write_run(out, rows, plans=all_plans, name=name, speed_edges=self.speed_edges, plots=self.plots)
         self.written_to = out
         if worst:
-            self._render_worst(out / "figures" / "worst", pl_module, sorted({c.key: c for c in worst}.values(), reverse=True)[: self.num_worst])
+            unique = {c.info["token"]: c for c in worst}.values()
+            ranked = sorted(unique, key=lambda c: (c.info["pdms"] if c.info["valid"] else -1.0, c.info["token"]))
+            self._render_worst(out / "figures" / "worst", pl_module, ranked[: self.num_worst])
         print(f"feax: wrote evaluation of {len(rows)} scenes to {out}")
         print(summary_markdown(self.summary).split("\n## ")[0])
 
