@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric, Metric, MetricCollection
 
+from feax.guidance.base import GuidanceContext
 from feax.planner import DiffusionPlanner
 from feax.types import SceneBatch
 
@@ -77,6 +78,11 @@ class ILModule(pl.LightningModule):
         self.eval_eta = eval_eta
         self.val_metrics = self._make_metrics("val/")
         self.test_metrics = self._make_metrics("test/")
+        # mean cost of each guidance operator on the final plans: shows what every operator
+        # (built-in or plugin) sees, whether or not it guided the sampling
+        self._guidance_names = _unique_names(type(op).__name__ for op in planner.guidance)
+        self.val_guidance_cost = nn.ModuleDict({n: MeanMetric() for n in self._guidance_names})
+        self.test_guidance_cost = nn.ModuleDict({n: MeanMetric() for n in self._guidance_names})
         self.val_loss = MeanMetric()
 
     # ------------------------------------------------------------------------------ metrics
@@ -150,26 +156,39 @@ class ILModule(pl.LightningModule):
         noise = planner.initial_noise(batch, G, self.eval_seed)
         return planner.sample(batch, G, noise=noise, eta=self.eval_eta, guidance=self.eval_guidance)
 
-    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection) -> Tensor:
+    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None) -> Tensor:
         traj = self.plan(batch)
         metrics.update(traj[:, 0], batch)
+        if guidance_cost is not None and len(guidance_cost):
+            context = GuidanceContext(batch=batch, scene_index=torch.arange(batch.batch_size, device=traj.device))
+            with torch.no_grad():
+                for name, op in zip(self._guidance_names, self.eval_planner.guidance):
+                    guidance_cost[name].update(op.cost(traj[:, 0].float(), context).float())
         return traj
 
+    def _log_guidance_cost(self, stage: str, costs: nn.ModuleDict) -> None:
+        for name, metric in costs.items():
+            if metric.update_count:
+                self.log(f"{stage}/guidance_cost/{name}", metric.compute(), sync_dist=False)
+            metric.reset()
+
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> None:
-        self._eval_step(batch, self.val_metrics)
+        self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
         self.val_loss.update(self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size)
 
     def on_validation_epoch_end(self) -> None:
         self.log_dict(self.val_metrics.compute(), sync_dist=False)
+        self._log_guidance_cost("val", self.val_guidance_cost)
         self.log("val/loss", self.val_loss.compute())
         self.val_metrics.reset()
         self.val_loss.reset()
 
     def test_step(self, batch: SceneBatch, batch_idx: int) -> None:
-        self._eval_step(batch, self.test_metrics)
+        self._eval_step(batch, self.test_metrics, self.test_guidance_cost)
 
     def on_test_epoch_end(self) -> None:
         self.log_dict(self.test_metrics.compute(), sync_dist=False)
+        self._log_guidance_cost("test", self.test_guidance_cost)
         self.test_metrics.reset()
 
     def predict_step(self, batch: SceneBatch, batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
@@ -297,6 +316,18 @@ def _under_cli() -> bool:
     except ImportError:  # pragma: no cover - a future Lightning without the context variable
         return False
     return _given_hyperparameters.get() is not None
+
+
+def _unique_names(names: Any) -> list[str]:
+    """Class names, with `_2`, `_3`, ... appended to repeats (one metric per operator)."""
+    out: list[str] = []
+    for n in names:
+        k, i = n, 1
+        while k in out:
+            i += 1
+            k = f"{n}_{i}"
+        out.append(k)
+    return out
 
 
 def _loss_generator(batch: SceneBatch, seed: int) -> torch.Generator:
