@@ -3,8 +3,8 @@
 # its stochastic DDIM chain (shared/specs/feaxdrive.md section 6; paper section 4.4).
 #   feax fit  --config configs/grpo_plain.yaml
 #   feax test --config configs/grpo_plain.yaml --ckpt_path runs/grpo_plain/version_0/checkpoints/last.ckpt
-# The planner block below must stay identical to configs/il.yaml's: the IL checkpoint's weights
-# are loaded into it (policy and frozen reference).
+# The planner comes from configs/planner/feaxdrive_il.yaml, as in configs/il.yaml: the IL
+# checkpoint's weights are loaded into it (policy and frozen reference).
 seed_everything: 0
 trainer:
   accelerator: auto
@@ -65,52 +65,7 @@ model:
           ttc_weight: 5.0
           comfort_weight: 2.0
           curvature_comfort: false
-    planner:
-      class_path: feax.planner.DiffusionPlanner
-      init_args:
-        parameterisation: x0
-        schedule: cosine
-        num_train_timesteps: 100
-        inference_timesteps: [80, 60, 40, 20, 0]
-        normalization: datamodule   # the synthetic train split's own ranges (stored in the checkpoint)
-        clamp_x0: true
-        denoiser:
-          class_path: DiTDenoiser
-          init_args:
-            width: 128
-            depth: 4
-            heads: 4
-            mlp_ratio: 4.0
-            norm: layernorm
-            mlp: gelu
-            cross_attention_every: 1
-            token_dim: 128
-        encoders:
-          - class_path: BEVRasterEncoder
-            init_args:
-              in_channels: 9          # the nine DEFAULT_BEV_CHANNELS of feax.data.raster
-              channels: [16, 32, 64]
-              out_dim: 128
-              token_grid: 4
-        sampler:
-          class_path: DDIMSampler
-          init_args:
-            eta: 0.0
-        regularisers:
-          - class_path: AdaptiveCurvatureRegulariser
-            init_args:
-              weight: 0.01
-        guidance:
-          - class_path: DrivableAreaGuidance
-            init_args:
-              margin_m: 0.3
-              temperature_m: 0.2
-              trigger: near_boundary
-        guidance_schedule:
-          num_guided_steps: 3
-          step_size: 0.05
-          heading_scale: 0.1
-          inner_iterations: 1
+    planner: planner/feaxdrive_il.yaml   # shared with the other stage
 data:
   class_path: feax.data.datamodule.SceneDataModule
   init_args:

@@ -32,6 +32,14 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step
+    # feax test: per-scene CSV, summary tables (Markdown + JSON), worst-scene BEV renders, plots
+    - class_path: feax.evaluation.ResultsWriter
+      init_args:
+        num_worst: 8
+    # validation: a few BEV pictures of the plans to the logger
+    - class_path: feax.evaluation.BEVImageLogger
+      init_args:
+        num_scenes: 4
 model:
   class_path: feax.modules.ILModule
   init_args:
@@ -44,52 +52,7 @@ model:
     eval_num_samples: 1
     eval_seed: 0
     eval_guidance: true
-    planner:
-      class_path: feax.planner.DiffusionPlanner
-      init_args:
-        parameterisation: x0
-        schedule: cosine
-        num_train_timesteps: 100
-        inference_timesteps: [80, 60, 40, 20, 0]
-        normalization: datamodule   # the synthetic train split's own ranges (stored in the checkpoint)
-        clamp_x0: true
-        denoiser:
-          class_path: DiTDenoiser
-          init_args:
-            width: 128
-            depth: 4
-            heads: 4
-            mlp_ratio: 4.0
-            norm: layernorm
-            mlp: gelu
-            cross_attention_every: 1
-            token_dim: 128
-        encoders:
-          - class_path: BEVRasterEncoder
-            init_args:
-              in_channels: 9          # the nine DEFAULT_BEV_CHANNELS of feax.data.raster
-              channels: [16, 32, 64]
-              out_dim: 128
-              token_grid: 4
-        sampler:
-          class_path: DDIMSampler
-          init_args:
-            eta: 0.0
-        regularisers:
-          - class_path: AdaptiveCurvatureRegulariser
-            init_args:
-              weight: 0.01
-        guidance:
-          - class_path: DrivableAreaGuidance
-            init_args:
-              margin_m: 0.3
-              temperature_m: 0.2
-              trigger: near_boundary
-        guidance_schedule:
-          num_guided_steps: 3
-          step_size: 0.05
-          heading_scale: 0.1
-          inner_iterations: 1
+    planner: planner/feaxdrive_il.yaml   # shared with the other stage
 data:
   class_path: feax.data.datamodule.SceneDataModule
   init_args:

@@ -128,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv, plugin_paths, dbg = _pop_global_options(argv)
         debug = debug or dbg
         if debug:
-            os.environ["JSONARGPARSE_DEBUG"] = "1"
+            os.environ["JSONARGPARSE_DEBUG"] = "true"
         if not argv or argv[0] in ("-h", "--help"):
             print(_overview())
             return 0

@@ -172,9 +172,11 @@ class ILModule(pl.LightningModule):
                 self.log(f"{stage}/guidance_cost/{name}", metric.compute(), sync_dist=False)
             metric.reset()
 
-    def validation_step(self, batch: SceneBatch, batch_idx: int) -> None:
-        self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
+    def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Tensor]:
+        traj = self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
         self.val_loss.update(self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size)
+        # callbacks (feax.evaluation.ResultsWriter, BEVImageLogger) reuse these plans
+        return {"trajectories": traj}
 
     def on_validation_epoch_end(self) -> None:
         self.log_dict(self.val_metrics.compute(), sync_dist=False)
@@ -183,8 +185,8 @@ class ILModule(pl.LightningModule):
         self.val_metrics.reset()
         self.val_loss.reset()
 
-    def test_step(self, batch: SceneBatch, batch_idx: int) -> None:
-        self._eval_step(batch, self.test_metrics, self.test_guidance_cost)
+    def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Tensor]:
+        return {"trajectories": self._eval_step(batch, self.test_metrics, self.test_guidance_cost)}
 
     def on_test_epoch_end(self) -> None:
         self.log_dict(self.test_metrics.compute(), sync_dist=False)

@@ -1,0 +1,17 @@
+# Ablation row "+ curvature regularisation" in the paper's exact form (lambda 0.01 at every point,
+# no speed mask, no cap), no guidance. On the synthetic benchmark this collapses training (see
+# docs/planner.md); configs/ablation/x0_curvature.yaml uses the masked, capped form of il.yaml.
+# feax fit --config configs/il.yaml --config configs/ablation/x0_curvature_paper.yaml
+trainer:
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args: {save_dir: runs, name: ablation-x0-curvature-paper}
+model:
+  init_args:
+    eval_guidance: false
+    planner:
+      init_args:
+        guidance: []
+        regularisers:
+          - class_path: AdaptiveCurvatureRegulariser
+            init_args: {weight: 0.01, min_speed_mps: 0.0, max_excess: null}
