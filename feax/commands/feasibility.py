@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
-import tempfile
+from feax.io import atomic_open
 from pathlib import Path
 
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
@@ -82,19 +81,11 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
 
 def write_csv(path: Path, rows: list[tuple]) -> None:
     """Atomic CSV write (temporary file, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(COLUMNS)
-            for r in rows:
-                w.writerow([r[0], r[1], f"{r[2]:.6g}", r[3], r[4], f"{r[5]:.4f}"])
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([r[0], r[1], f"{r[2]:.6g}", r[3], r[4], f"{r[5]:.4f}"])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from feax.io import atomic_open
 from feax.data.scene import Scene, read_scenes, validate_arrays, write_shard
 from feax.types import PACIFICA, PolygonType
 
@@ -258,14 +259,9 @@ def scene_from_parts(**arrays) -> Scene:
 # --------------------------------------------------------------------------------------------
 def write_report(path: Path, report: dict) -> None:
     """Atomically write a per-unit JSON report; its presence marks the unit as done."""
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
+    with atomic_open(path, "w") as fh:
         json.dump(report, fh, indent=1, sort_keys=True)
         fh.write("\n")
-    os.replace(tmp, path)
 
 
 def summarise_reports(reports: Iterable[dict]) -> tuple[int, list[tuple[str, str, str]]]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+from feax.io import atomic_open, atomic_path
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
@@ -54,17 +54,8 @@ def _safetensors():
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
 
 
 def _shard_names(root: Path) -> list[str]:
@@ -335,15 +326,8 @@ class FeatureStoreWriter:
         _, save_file = _safetensors()
         name = f"{SHARD_PREFIX}{self._next_shard:05d}{SHARD_SUFFIX}"
         path = self.root / name
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.root)
-        os.close(fd)
-        try:
-            save_file(self._buffer, tmp, metadata={"feax_metadata": json.dumps(self._index.get("metadata") or {}, sort_keys=True)})
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp:
+            save_file(self._buffer, str(tmp), metadata={"feax_metadata": json.dumps(self._index.get("metadata") or {}, sort_keys=True)})
         self._index["shards"][name] = list(self._buffer)
         self._done.update(self._buffer)
         self._buffer = {}

@@ -11,30 +11,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from feax.geometry.boxes import ego_footprint
-from feax.geometry.polygons import points_in_polygons
+from feax.metrics.violations import drivable_corners_inside
 from feax.rewards.base import REWARDS, Reward
-from feax.types import PolygonType, SceneBatch
-
-
-def drivable_corner_mask(trajectories: Tensor, batch: SceneBatch) -> Tensor:
-    """Which footprint corners lie strictly inside some drivable polygon.
-
-    Args:
-        trajectories: (B, G, H, 3) rear-axle poses, metres / radians.
-        batch: the B scenes.
-
-    Returns:
-        (B, G, H, 4) bool.
-    """
-    B, G, H, _ = trajectories.shape
-    corners = ego_footprint(trajectories.float())  # (B, G, H, 4, 2)
-    drivable = torch.zeros_like(batch.polygon_mask)
-    for code in PolygonType.DRIVABLE:
-        drivable |= batch.polygon_types == code
-    drivable &= batch.polygon_mask
-    inside = points_in_polygons(corners.reshape(B, G * H * 4, 2), batch.polygons.float(), drivable)  # (B, M, P)
-    return inside.any(-1).reshape(B, G, H, 4)
+from feax.types import SceneBatch
 
 
 @REWARDS.register
@@ -56,7 +35,7 @@ class DrivableAreaReward(Reward):
 
     @torch.no_grad()
     def forward(self, trajectories: Tensor, batch: SceneBatch) -> Tensor:
-        inside = drivable_corner_mask(trajectories, batch)  # (B, G, H, 4)
+        inside = drivable_corners_inside(trajectories, batch)  # (B, G, H, 4), the violation metric's own test
         all_in = inside.flatten(2).all(-1)
         self.diagnostics = {"violation": (~all_in).to(trajectories.dtype)}
         if self.mode == "binary":
