@@ -190,7 +190,7 @@ def _one_line(exc: BaseException) -> str:
         lines = [ln.strip(" -") for ln in text.splitlines()[1:] if ln.strip() and not ln.strip().startswith(("Subtypes", "Given value", "Errors"))]
         return "; ".join([head] + lines)
     msg = str(exc).strip().replace("\n", " ")
-    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in ("SceneFormatError", "RegistryError"):
+    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in ("SceneFormatError", "ProposalsFormatError", "RegistryError"):
         return msg
     if isinstance(exc, FileNotFoundError) and not msg:
         msg = f"file not found: {exc.filename}"

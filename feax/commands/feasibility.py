@@ -24,29 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def read_proposals(path: Path):
-    """(tokens list[str], trajectories (S, K, H, 3) float32) of a proposals file; FeaxError if malformed."""
-    import numpy as np
+    """(tokens list[str], trajectories (S, K, 8, 3) float32) of a proposals file; finite poses only."""
+    from feax.data.scene import read_proposals as read
 
-    from feax.cli import FeaxError
-
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise FeaxError(f"proposals file {path}: no such file") from None
-    except Exception as exc:
-        raise FeaxError(f"proposals file {path}: not a readable .npz ({exc})") from None
-    for key in ("tokens", "trajectories"):
-        if key not in arrays:
-            raise FeaxError(f"proposals file {path}: missing key {key!r}")
-    tokens, traj = arrays["tokens"], arrays["trajectories"]
-    if tokens.ndim != 1 or tokens.dtype.kind != "U":
-        raise FeaxError(f"proposals file {path}: key 'tokens' must be a 1-D str array, got {tokens.dtype} {tokens.shape}")
-    if traj.ndim != 4 or traj.shape[0] != len(tokens) or traj.shape[-1] != 3 or traj.shape[2] < 1:
-        raise FeaxError(f"proposals file {path}: key 'trajectories' must have shape ({len(tokens)}, K, 8, 3), got {traj.shape}")
-    if not np.isfinite(traj).all():
-        raise FeaxError(f"proposals file {path}: key 'trajectories' holds a non-finite value")
-    return [str(t) for t in tokens], traj.astype(np.float32)
+    tokens, traj = read(path, finite=True)
+    return tokens, traj.astype("float32")
 
 
 def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:

@@ -137,24 +137,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _read_proposals(path: str, proposal: int) -> "dict[str, object]":
-    from pathlib import Path
-
     import numpy as np
 
     from feax.cli import FeaxError
+    from feax.data.scene import read_proposals
 
-    p = Path(path)
-    if not p.is_file():
-        raise FeaxError(f"proposals file not found: {p}")
-    with np.load(p) as z:
-        for key in ("tokens", "trajectories"):
-            if key not in z:
-                raise FeaxError(f"{p}: missing key {key!r} (a proposals file has tokens (S,) and trajectories (S, K, 8, 3))")
-        tokens, traj = [str(t) for t in z["tokens"]], np.asarray(z["trajectories"], np.float64)
-    if traj.ndim == 3:
-        traj = traj[:, None]
-    if traj.ndim != 4 or traj.shape[0] != len(tokens) or traj.shape[-1] != 3:
-        raise FeaxError(f"{p}: trajectories must be (S={len(tokens)}, K, 8, 3), got {traj.shape}")
+    tokens, traj = read_proposals(path)
     if not 0 <= proposal < traj.shape[1]:
         raise FeaxError(f"--proposal {proposal}: the file has {traj.shape[1]} proposal(s) per scene")
+    traj = traj.astype(np.float64)
     return {t: traj[i, proposal] for i, t in enumerate(tokens)}

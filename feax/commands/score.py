@@ -31,36 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_proposals(path: str | Path):
     """Read and check a proposals file: (tokens list, (S, K, 8, 3) float array). Errors name the file."""
-    import numpy as np
+    from feax.data.scene import read_proposals
 
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ValueError(f"proposals file {path}: no such file") from None
-    except Exception as exc:
-        raise ValueError(f"proposals file {path}: not a readable .npz ({exc})") from None
-    for key in ("tokens", "trajectories"):
-        if key not in data:
-            raise ValueError(f"proposals file {path}: missing key {key!r} (needs 'tokens' (S,) and 'trajectories' (S, K, 8, 3))")
-    tokens = np.asarray(data["tokens"])
-    traj = np.asarray(data["trajectories"])
-    if tokens.ndim != 1:
-        raise ValueError(f"proposals file {path}: 'tokens' must be 1-D, got shape {tokens.shape}")
-    if traj.ndim != 4 or traj.shape[0] != tokens.shape[0] or traj.shape[2:] != (8, 3):
-        raise ValueError(
-            f"proposals file {path}: 'trajectories' must be (S={tokens.shape[0]}, K, 8, 3), got shape {traj.shape}"
-        )
-    if traj.dtype.kind != "f":
-        raise ValueError(f"proposals file {path}: 'trajectories' must be floating point, got {traj.dtype}")
-    toks = [str(t) for t in tokens]
-    seen = set()
-    for t in toks:
-        if t in seen:
-            raise ValueError(f"proposals file {path}: token {t!r} appears twice")
-        seen.add(t)
-    return toks, traj
+    return read_proposals(path)
 
 
 def run(args: argparse.Namespace) -> int:

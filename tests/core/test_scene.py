@@ -220,3 +220,28 @@ def test_camera_paths_optional_key_round_trips_in_shards(tmp_path):
     bad["camera_paths"] = cams[:5]
     with pytest.raises(SceneFormatError, match="camera_paths"):
         validate_arrays(bad)
+
+
+def test_read_proposals_checks_the_format(tmp_path):
+    from feax.data.scene import ProposalsFormatError, read_proposals
+
+    good = {"tokens": np.array(["a", "b"]), "trajectories": np.zeros((2, 3, 8, 3), np.float32)}
+    np.savez(tmp_path / "good.npz", **good)
+    toks, traj = read_proposals(tmp_path / "good.npz")
+    assert toks == ["a", "b"] and traj.shape == (2, 3, 8, 3)
+    cases = {
+        "shape": ({**good, "trajectories": np.zeros((2, 3, 6, 3), np.float32)}, r"must be \(S=2, K, 8, 3\)"),
+        "dup": ({**good, "tokens": np.array(["a", "a"])}, "token 'a' appears twice"),
+        "missing": ({"tokens": good["tokens"]}, "missing key 'trajectories'"),
+        "ints": ({**good, "trajectories": np.zeros((2, 3, 8, 3), np.int64)}, "floating point"),
+    }
+    for name, (arrays, match) in cases.items():
+        np.savez(tmp_path / f"{name}.npz", **arrays)
+        with pytest.raises(ProposalsFormatError, match=f"{name}.npz.*{match}"):
+            read_proposals(tmp_path / f"{name}.npz")
+    nan = {**good, "trajectories": good["trajectories"].copy()}
+    nan["trajectories"][1, 2, 4, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", **nan)
+    assert read_proposals(tmp_path / "nan.npz")[1].shape == (2, 3, 8, 3)  # NaN allowed unless asked
+    with pytest.raises(ProposalsFormatError, match="token 'b' has a non-finite pose"):
+        read_proposals(tmp_path / "nan.npz", finite=True)
