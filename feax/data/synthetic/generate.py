@@ -207,26 +207,24 @@ def generate_dataset(
 
         bar = tqdm(total=total, initial=sum(e.count for e in done.values()), unit="scene", desc=f"feax generate {out.name}", dynamic_ncols=True)
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
+    def finish(r: dict) -> None:
+        record(r["split"], r["shard"], r["entry"])
+        if bar is not None:
+            bar.update(r["entry"].count)
+        if on_shard is not None:
+            on_shard(r)
+
     try:
         if n_workers == 1:
-            results = map(_work, todo)
-            for r in results:
-                record(r["split"], r["shard"], r["entry"])
-                if bar is not None:
-                    bar.update(r["entry"].count)
-                if on_shard is not None:
-                    on_shard(r)
+            for r in map(_work, todo):
+                finish(r)
         else:
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
             with ctx.Pool(n_workers, initializer=_init_worker) as pool:
                 for r in pool.imap_unordered(_work, todo):
-                    record(r["split"], r["shard"], r["entry"])
-                    if bar is not None:
-                        bar.update(r["entry"].count)
-                    if on_shard is not None:
-                        on_shard(r)
+                    finish(r)
     finally:
         if bar is not None:
             bar.close()
