@@ -12,8 +12,14 @@ import difflib
 import importlib
 import importlib.util
 import os
+import re
 import sys
 from typing import Sequence
+
+from feax import __version__
+from feax.errors import FeaxError
+
+__all__ = ["FeaxError", "main", "run_lightning"]
 
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 # name -> module in feax.commands
@@ -31,10 +37,6 @@ COMMANDS = {
 }
 # `feax validate PATH...` checks scene files; `feax validate --config ...` is Lightning's
 SCENE_VALIDATE_MODULE = "validate_scenes"
-
-
-class FeaxError(Exception):
-    """An error reported to the user as one line (no traceback unless --debug)."""
 
 
 def _available_commands() -> dict[str, str]:
@@ -109,7 +111,7 @@ def _is_scene_validate(argv: list[str]) -> bool:
 
 
 def run_lightning(argv: Sequence[str]) -> object:
-    from feax.lightning_cli import FeaxCLI
+    from feax.lightning_cli import FeaxCLI  # startup
 
     # LightningCLI warns when both sys.argv and args are given; args is the truth here
     saved = sys.argv
@@ -133,11 +135,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(_overview())
             return 0
         if argv[0] in ("--version", "-V"):
-            from feax import __version__
-
             print(f"feax {__version__}")
             return 0
-        from feax.registry import load_plugins
+        import feax.components  # noqa: F401  startup: built-ins register first, so a duplicate name is blamed on the plugin
+        from feax.registry import load_plugins  # startup
 
         load_plugins(plugin_paths)
         cmd = argv[0]
@@ -162,10 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:
         if debug:
             raise
-        import argparse as _argparse
-
         msg = _one_line(exc)
-        usage = isinstance(exc, _argparse.ArgumentError)
+        usage = isinstance(exc, argparse.ArgumentError)
         if usage and "unrecognized arguments" in msg and argv:
             msg += f" (valid options: feax {argv[0]} --help)"
         print(f"feax: error: {msg}", file=sys.stderr)
@@ -175,10 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _one_line(exc: BaseException) -> str:
-    import argparse as _argparse
-    import re
-
-    if isinstance(exc, _argparse.ArgumentError):
+    if isinstance(exc, argparse.ArgumentError):
         text = str(exc).strip()
         head = text.splitlines()[0].rstrip(":")
         names = re.findall(r"Expected a dot import path string: (\S+)", text)

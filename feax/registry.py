@@ -15,6 +15,7 @@ import logging
 import os
 import sys
 import warnings
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Callable, Generic, Iterator, TypeVar
 
@@ -109,9 +110,12 @@ def new_registry(kind: str, base: type) -> Registry:
 
 
 def registries() -> dict[str, Registry]:
-    """All registries by kind, after importing feax's built-in components."""
-    import feax.components  # noqa: F401  (registers the built-ins)
+    """All registries by kind created so far.
 
+    A kind's registry exists once its ``<kind>/base.py`` is imported; ``import feax.components``
+    imports every built-in kind (the CLI does so before it loads plugins). The registry itself
+    imports no component, so the component packages can import it without a cycle.
+    """
     return dict(sorted(_REGISTRIES.items()))
 
 
@@ -129,8 +133,6 @@ _loaded: dict[str, str] = {}  # plugin name -> "ok" or the error message
 
 
 def _entry_points() -> list[Any]:
-    from importlib.metadata import entry_points
-
     return list(entry_points(group=ENTRY_POINT_GROUP))
 
 
@@ -165,13 +167,12 @@ def load_plugins(paths: list[str] | None = None, *, reload: bool = False) -> dic
     """Import every ``feax.plugins`` entry point, then the user-named `paths` and ``$FEAX_PLUGINS``.
 
     A plugin that fails to import (or registers a duplicate name) produces a warning naming
-    it and is skipped; the rest of feax keeps working. Idempotent.
+    it and is skipped; the rest of feax keeps working. Idempotent. Import ``feax.components``
+    first (as `feax.cli` does), so a duplicate name is blamed on the plugin, not the built-in.
 
     Returns:
         plugin name -> "ok" or the error message, for every plugin seen so far.
     """
-    import feax.components  # noqa: F401  (built-ins first, so duplicates are blamed on plugins)
-
     if reload:
         _loaded.clear()
     jobs: list[tuple[str, Callable[[], Any]]] = []

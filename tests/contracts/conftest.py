@@ -7,6 +7,7 @@ the class inside a test.
 import pytest
 import torch
 
+import feax.components  # noqa: F401  (built-ins register first, as in the CLI)
 from feax.data.scene import collate_scenes
 from feax.registry import load_plugins, registries
 from feax.testing import AgentSpec, straight_road_scene

@@ -1,6 +1,7 @@
 import pytest
 from torch import Tensor, nn
 
+import feax.components  # noqa: F401  (the built-in kinds register on import)
 from feax.guidance.base import GUIDANCE, GuidanceOperator
 from feax.registry import Registry, RegistryError, get_registry, registries
 from feax.rewards.base import Reward
