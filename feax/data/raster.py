@@ -3,24 +3,34 @@
 The BEV raster feeds the BEV encoder (`batch.extras["bev"]`); the drivable SDF is the local
 road prior of FeaXDrive's drivable-area guidance (`shared/specs/feaxdrive.md` section 5: OpenCV
 fillPoly + distanceTransform, metres, positive inside, clipped to +-50 m, window x in [-10, 80],
-y in [-30, 30] at 0.2 m). Both use the grid convention of `feax.geometry.sdf.RasterWindow`:
+y in [-30, 30] at 0.2 m), built by `feax.geometry.sdf` (batched: `drivable_sdf_batch`, also
+importable from here; one `Scene`: `drivable_sdf` below). Both use the grid convention of
+`feax.geometry.sdf.RasterWindow`:
 arrays are (rows, cols) with row i at y = y_min + i r (left) and column j at x = x_min + j r
 (forward), in the t0 rear-axle frame.
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
 
+import cv2
 import numpy as np
-import torch
-from torch import Tensor
 
 from feax.data.scene import Scene
-from feax.geometry.sdf import RasterWindow, signed_distance
-from feax.types import PACIFICA, AgentType, PolygonType, SceneBatch
+from feax.geometry.sdf import (  # SDF_WINDOW, drivable_mask and drivable_sdf_batch lived here: re-exported
+    _SHIFT,
+    SDF_WINDOW,
+    RasterWindow,
+    _fixed,
+    drivable_mask,
+    drivable_sdf_batch,
+    fill_polygons,
+    polygons_sdf,
+    signed_distance,
+)
+from feax.geometry.se2 import box_corners_np
+from feax.types import PACIFICA, AgentType, PolygonType
 
 __all__ = [
     "BEV_CHANNELS",
@@ -34,7 +44,6 @@ __all__ = [
     "drivable_sdf_batch",
 ]
 
-_SHIFT = 8  # fixed-point bits for cv2 drawing: vertices keep 1/256-cell precision
 _CLIP_M = 50.0
 
 # name -> meaning (units); the BEV raster stacks the configured names in the configured order
@@ -53,8 +62,6 @@ BEV_CHANNELS: dict[str, str] = {
 }
 DEFAULT_BEV_CHANNELS = ("drivable", "lane_boundaries", "route", "centerline", "agents", "static_objects", "agent_vx", "agent_vy", "ego")
 
-# the paper's SDF window: 451 columns (x) x 301 rows (y)
-SDF_WINDOW = RasterWindow(x_min=-10.0, x_max=80.0, y_min=-30.0, y_max=30.0, resolution_m=0.2)
 
 
 @dataclass
@@ -99,69 +106,15 @@ class RasterConfig:
 # --------------------------------------------------------------------------------------------
 # drawing helpers (cv2 on uint8 / float32 images, fixed-point vertices)
 # --------------------------------------------------------------------------------------------
-def _fixed(window: RasterWindow, xy: np.ndarray) -> np.ndarray:
-    px = window.to_pixels(xy)
-    # keep far-away vertices inside int32 fixed point; cv2 clips the drawing to the image
-    lim = float(1 << (30 - _SHIFT))
-    return np.round(np.clip(px, -lim, lim) * (1 << _SHIFT)).astype(np.int32)
-
-
-def _fill_each(image: np.ndarray, polygons: Sequence[np.ndarray], window: RasterWindow, value: float = 1.0) -> None:
-    import cv2
-
-    # one call per polygon: a multi-contour fillPoly uses the even-odd rule and would cut
-    # holes where polygons overlap (adjacent roadblocks, intersections)
-    for poly in polygons:
-        if len(poly) >= 3:
-            cv2.fillPoly(image, [_fixed(window, poly)], value, lineType=cv2.LINE_8, shift=_SHIFT)
-
-
 def _lines(image: np.ndarray, polylines: Sequence[np.ndarray], window: RasterWindow, closed: bool) -> None:
-    import cv2
-
     pts = [_fixed(window, p) for p in polylines if len(p) >= 2]
     if pts:
         cv2.polylines(image, pts, closed, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
 
 
-def _box_corners_np(boxes: np.ndarray) -> np.ndarray:
-    """(N, 5) (x, y, heading, length, width) -> (N, 4, 2) corners FL, RL, RR, FR."""
-    x, y, h, length, width = (boxes[:, i].astype(np.float64) for i in range(5))
-    c, s = np.cos(h), np.sin(h)
-    fx, fy = c * length / 2, s * length / 2
-    lx, ly = -s * width / 2, c * width / 2
-    return np.stack(
-        [
-            np.stack([x + fx + lx, y + fy + ly], -1),
-            np.stack([x - fx + lx, y - fy + ly], -1),
-            np.stack([x - fx - lx, y - fy - ly], -1),
-            np.stack([x + fx - lx, y + fy - ly], -1),
-        ],
-        1,
-    )
-
-
 # --------------------------------------------------------------------------------------------
-# drivable area and its SDF
+# drivable area SDF of one scene
 # --------------------------------------------------------------------------------------------
-def drivable_mask(polygons: Sequence[np.ndarray], window: RasterWindow = SDF_WINDOW) -> np.ndarray:
-    """(H, W) uint8 mask of the union of polygons (cv2.fillPoly: cells within half a cell count).
-
-    Args:
-        polygons: rings (V_i, 2) in metres.
-        window: raster window.
-    """
-    mask = np.zeros(window.shape, np.uint8)
-    _fill_each(mask, polygons, window, 1)
-    return mask
-
-
-def _sdf_from_polygons(polygons: Sequence[np.ndarray], window: RasterWindow, clip_m: float) -> np.ndarray:
-    # fillPoly marks cells up to half a cell outside the polygon, so the boundary sits at the
-    # outermost marked centres (boundary_px = 0): unbiased, within one cell of the truth
-    return signed_distance(drivable_mask(polygons, window), window.resolution_m, clip_m, boundary_px=0.0)
-
-
 def drivable_sdf(scene: Scene, window: RasterWindow | None = None, clip_m: float = _CLIP_M) -> np.ndarray:
     """Signed distance to the drivable-area boundary (feaxdrive.md section 5).
 
@@ -174,41 +127,8 @@ def drivable_sdf(scene: Scene, window: RasterWindow | None = None, clip_m: float
         (H, W) float32 metres, positive inside the drivable area.
     """
     window = SDF_WINDOW if window is None else window
-    return _sdf_from_polygons(scene.polygons(PolygonType.DRIVABLE), window, clip_m)
+    return polygons_sdf(scene.polygons(PolygonType.DRIVABLE), window, clip_m)
 
-
-def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = _CLIP_M, workers: int | None = None) -> Tensor:
-    """The drivable SDF of every scene of a batch (built on the CPU with OpenCV).
-
-    Args:
-        batch: B scenes (uses polygons, polygon_num_vertices, polygon_types).
-        window: raster window (default: the paper's).
-        clip_m: clip to [-clip_m, clip_m].
-        workers: threads building scenes in parallel (OpenCV releases the GIL); default
-            min(B, cpu count, 8), 1 builds in the calling thread.
-
-    Returns:
-        (B, H, W) float32 on `batch.device`.
-    """
-    window = SDF_WINDOW if window is None else window
-    polys = batch.polygons.detach().cpu().numpy()
-    counts = batch.polygon_num_vertices.cpu().numpy()
-    types = batch.polygon_types.cpu().numpy()
-    drivable = np.isin(types, PolygonType.DRIVABLE) & batch.polygon_mask.cpu().numpy()
-    out = np.empty((len(batch), *window.shape), np.float32)
-
-    def build(b: int) -> None:
-        rings = [polys[b, p, : counts[b, p]] for p in np.flatnonzero(drivable[b])]
-        out[b] = _sdf_from_polygons(rings, window, clip_m)
-
-    n = min(len(batch), os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
-    if n > 1 and len(batch) > 1:
-        with ThreadPoolExecutor(n) as pool:
-            list(pool.map(build, range(len(batch))))
-    else:
-        for b in range(len(batch)):
-            build(b)
-    return torch.from_numpy(out).to(batch.device)
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,7 +168,7 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
             out[want["drivable_sdf"]] = signed_distance(mask, window.resolution_m, _CLIP_M, boundary_px=0.0)
     if "lanes" in want:
         img = layer()
-        _fill_each(img, lanes, window)
+        fill_polygons(img, lanes, window)
         out[want["lanes"]] = img
     if "lane_boundaries" in want:
         img = layer()
@@ -257,7 +177,7 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
     if "route" in want:
         route_ids = set(scene.route_lane_ids.tolist())
         img = layer()
-        _fill_each(
+        fill_polygons(
             img,
             [p for p, t, i in zip(polys, types, scene.polygon_ids.tolist()) if t in PolygonType.LANES and i in route_ids],
             window,
@@ -269,10 +189,9 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
         out[want["centerline"]] = img
     object_channels = {"agents", "static_objects", "agent_vx", "agent_vy"} & want.keys()
     if object_channels and scene.num_agents:
-        import cv2
 
         present = np.flatnonzero(scene.agent_valid[0])
-        corners = _box_corners_np(scene.agent_boxes[0, present])
+        corners = box_corners_np(scene.agent_boxes[0, present])
         atypes = scene.agent_types[present].astype(np.int64)
         vel = scene.agent_velocity[present]
         moving, static = layer(), layer()
@@ -290,6 +209,6 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
     if "ego" in want:
         ego = np.array([[PACIFICA.rear_axle_to_center, 0.0, 0.0, PACIFICA.length, PACIFICA.width]])
         img = layer()
-        _fill_each(img, [_box_corners_np(ego)[0]], window)
+        fill_polygons(img, [box_corners_np(ego)[0]], window)
         out[want["ego"]] = img
     return out

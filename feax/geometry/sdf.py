@@ -1,8 +1,8 @@
-"""Raster windows, signed distance fields from masks, and differentiable bilinear grid sampling.
+"""Raster windows, polygon masks and signed distance fields, and differentiable bilinear grid sampling.
 
 The drivable-area SDF of FeaXDrive section 4.3 (`shared/specs/feaxdrive.md` section 5) is
-built in `feax.data.raster` from map polygons with these pieces; the guidance samples it with
-:func:`sample_grid`.
+built here from map polygons (`drivable_sdf_batch`: OpenCV fillPoly + distanceTransform, the
+paper's window `SDF_WINDOW`); the guidance samples it with :func:`sample_grid_per_item`.
 
 Grid convention (every raster in feax): a window holds cell *centres* on an inclusive grid,
 x_min, x_min + r, ..., x_max along columns and y_min, ..., y_max along rows, so an array has
@@ -12,13 +12,20 @@ column j at x = x_min + j r (columns grow forward). The paper window [-10, 80] x
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Sequence
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from feax.types import PolygonType, SceneBatch
+
+_SHIFT = 8  # fixed-point bits for cv2 drawing: vertices keep 1/256-cell precision
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 
 
@@ -96,7 +103,6 @@ def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0,
     Returns:
         (H, W) float32 signed distance, metres.
     """
-    import cv2
 
     mask = np.asarray(mask)
     if mask.ndim != 2:
@@ -160,34 +166,111 @@ def window_contains(points: Tensor, window: RasterWindow) -> Tensor:
 
 
 def sample_grid_per_item(values: Tensor, points: Tensor, index: Tensor, window: RasterWindow, outside_value: float = -10.0) -> Tensor:
-    """Bilinear lookup where item i reads raster `index[i]` (e.g. G samples per scene).
+    """Bilinear lookup where item i reads raster `index[i]` (e.g. the G samples of a scene):
+    I items of M points each.
 
     Points are grouped by raster (no copy of the rasters per item), so memory stays
-    O(B H W + N M) however many items share a raster.
+    O(B H W + I M) however many items share a raster.
 
     Args:
-        values: (B, H, W) rasters on `window`'s grid.
-        points: (N, M, 2) query points, metres.
-        index: (N,) int64 raster of each item, in [0, B).
+        values: (B, Hr, Wr) rasters on `window`'s grid.
+        points: (I, M, 2) query points, metres.
+        index: (I,) int64 raster of each item, in [0, B).
         window: the rasters' window.
         outside_value: value read outside the window.
 
     Returns:
-        (N, M) sampled values, differentiable with respect to `points`.
+        (I, M) sampled values, differentiable with respect to `points`.
     """
-    B, N, M = values.shape[0], points.shape[0], points.shape[1]
+    B, n_items, M = values.shape[0], points.shape[0], points.shape[1]
     index = index.to(device=points.device, dtype=torch.long)
-    if index.shape != (N,):
-        raise ValueError(f"index must have shape ({N},), got {tuple(index.shape)}")
-    if N == B and torch.equal(index, torch.arange(B, device=index.device)):
+    if index.shape != (n_items,):
+        raise ValueError(f"index must have shape ({n_items},), got {tuple(index.shape)}")
+    if n_items == B and torch.equal(index, torch.arange(B, device=index.device)):
         return sample_grid(values, points, window, outside_value)
     order = torch.argsort(index, stable=True)
     sorted_idx = index[order]
     counts = torch.bincount(index, minlength=B)
     starts = torch.cumsum(counts, 0) - counts
-    rank = torch.arange(N, device=index.device) - starts[sorted_idx]
+    rank = torch.arange(n_items, device=index.device) - starts[sorted_idx]
     G = int(counts.max())
     padded = points.new_zeros(B, G, M, 2).index_put((sorted_idx, rank), points[order])
     sampled = sample_grid(values, padded.view(B, G * M, 2), window, outside_value).view(B, G, M)
-    out = sampled[sorted_idx, rank]  # (N, M) in sorted order
+    out = sampled[sorted_idx, rank]  # (n_items, M) in sorted order
     return out[torch.argsort(order)]
+
+
+# the paper's SDF window: 451 columns (x) x 301 rows (y)
+SDF_WINDOW = RasterWindow(x_min=-10.0, x_max=80.0, y_min=-30.0, y_max=30.0, resolution_m=0.2)
+
+
+# --------------------------------------------------------------------------------------------
+# polygon masks (cv2 on uint8 / float32 images, fixed-point vertices)
+# --------------------------------------------------------------------------------------------
+def _fixed(window: RasterWindow, xy: np.ndarray) -> np.ndarray:
+    px = window.to_pixels(xy)
+    # keep far-away vertices inside int32 fixed point; cv2 clips the drawing to the image
+    lim = float(1 << (30 - _SHIFT))
+    return np.round(np.clip(px, -lim, lim) * (1 << _SHIFT)).astype(np.int32)
+
+
+def fill_polygons(image: np.ndarray, polygons: Sequence[np.ndarray], window: RasterWindow, value: float = 1.0) -> None:
+    # one call per polygon: a multi-contour fillPoly uses the even-odd rule and would cut
+    # holes where polygons overlap (adjacent roadblocks, intersections)
+    for poly in polygons:
+        if len(poly) >= 3:
+            cv2.fillPoly(image, [_fixed(window, poly)], value, lineType=cv2.LINE_8, shift=_SHIFT)
+
+
+def drivable_mask(polygons: Sequence[np.ndarray], window: RasterWindow = SDF_WINDOW) -> np.ndarray:
+    """(H, W) uint8 mask of the union of polygons (cv2.fillPoly: cells within half a cell count).
+
+    Args:
+        polygons: rings (V_i, 2) in metres.
+        window: raster window.
+    """
+    mask = np.zeros(window.shape, np.uint8)
+    fill_polygons(mask, polygons, window, 1)
+    return mask
+
+
+def polygons_sdf(polygons: Sequence[np.ndarray], window: RasterWindow, clip_m: float = 50.0) -> np.ndarray:
+    """(H, W) float32 signed distance to the boundary of the union of `polygons` (rings (V_i, 2),
+    metres), positive inside, clipped to [-clip_m, clip_m]."""
+    # fillPoly marks cells up to half a cell outside the polygon, so the boundary sits at the
+    # outermost marked centres (boundary_px = 0): unbiased, within one cell of the truth
+    return signed_distance(drivable_mask(polygons, window), window.resolution_m, clip_m, boundary_px=0.0)
+
+
+def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = 50.0, workers: int | None = None) -> Tensor:
+    """The drivable SDF of every scene of a batch (built on the CPU with OpenCV).
+
+    Args:
+        batch: B scenes (uses polygons, polygon_num_vertices, polygon_types).
+        window: raster window (default: the paper's).
+        clip_m: clip to [-clip_m, clip_m].
+        workers: threads building scenes in parallel (OpenCV releases the GIL); default
+            min(B, cpu count, 8), 1 builds in the calling thread.
+
+    Returns:
+        (B, H, W) float32 on `batch.device`.
+    """
+    window = SDF_WINDOW if window is None else window
+    polys = batch.polygons.detach().cpu().numpy()
+    counts = batch.polygon_num_vertices.cpu().numpy()
+    types = batch.polygon_types.cpu().numpy()
+    drivable = np.isin(types, PolygonType.DRIVABLE) & batch.polygon_mask.cpu().numpy()
+    out = np.empty((len(batch), *window.shape), np.float32)
+
+    def build(b: int) -> None:
+        rings = [polys[b, p, : counts[b, p]] for p in np.flatnonzero(drivable[b])]
+        out[b] = polygons_sdf(rings, window, clip_m)
+
+    n = min(len(batch), os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
+    if n > 1 and len(batch) > 1:
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(build, range(len(batch))))
+    else:
+        for b in range(len(batch)):
+            build(b)
+    return torch.from_numpy(out).to(batch.device)

@@ -7,16 +7,15 @@ selects. The update itself (schedule, normalisation, clamp) is `feax.guidance.up
 """
 from __future__ import annotations
 
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from feax.data.raster import drivable_sdf_batch
 from feax.geometry.boxes import ego_footprint
-from feax.geometry.sdf import RasterWindow, sample_grid_per_item
+from feax.geometry.sdf import RasterWindow, drivable_sdf_batch, sample_grid_per_item
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
 from feax.types import PACIFICA
 
@@ -87,8 +86,6 @@ class DrivableAreaGuidance(GuidanceOperator):
         extra = context.batch.extras.get("sdf")
         if key in context.cache or (extra is not None and tuple(extra.shape[-2:]) == self.window.shape):
             return
-        from concurrent.futures import ThreadPoolExecutor
-
         pool = ThreadPoolExecutor(1)
         context.cache[key] = pool.submit(drivable_sdf_batch, context.batch, self.window, self.clip_m)
         pool.shutdown(wait=False)

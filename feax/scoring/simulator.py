@@ -27,6 +27,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from feax.geometry.se2 import (  # wrap_angle: nuplan principal_value, [-pi, pi)
+    normalize_angle,
+    wrap_angle,
+)
 from feax.types import PACIFICA
 
 # --------------------------------------------------------------------------------------------
@@ -57,19 +61,10 @@ class StateIndex:
     SIZE = 11
 
 
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Wrap to [-pi, pi) (nuplan ``principal_value``)."""
-    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
-
-
-def _atan2_wrap(angle: Tensor) -> Tensor:
-    return torch.atan2(torch.sin(angle), torch.cos(angle))
-
-
 def unwrap(angle: Tensor, dim: int = -1) -> Tensor:
     """numpy ``unwrap`` (discontinuity pi, period 2 pi) along `dim`."""
     d = torch.diff(angle, dim=dim)
-    dd = torch.remainder(d + math.pi, 2 * math.pi) - math.pi
+    dd = wrap_angle(d)
     dd = torch.where((dd == -math.pi) & (d > 0), torch.full_like(dd, math.pi), dd)
     corr = torch.where(d.abs() < math.pi, torch.zeros_like(dd), dd - d)
     first = angle.narrow(dim, 0, 1)
@@ -88,9 +83,9 @@ def interpolate_states(knots_us: np.ndarray, values: Tensor, angular: Tensor) ->
     """scipy ``interp1d`` (linear) of per-row series at the 41 query times, clipped to the knots.
 
     Args:
-        knots_us: (K,) increasing knot times, integer microseconds (shared by all rows).
-        values: (M, K, C) linear channels.
-        angular: (M, K) angles; unwrapped, interpolated, then wrapped to [-pi, pi).
+        knots_us: (J,) increasing knot times, integer microseconds (shared by all rows).
+        values: (M, J, C) linear (M rows, J knots) channels.
+        angular: (M, J) angles; unwrapped, interpolated, then wrapped to [-pi, pi).
 
     Returns:
         (M, 41, C) linear channels and (M, 41) angles.
@@ -103,7 +98,7 @@ def interpolate_states(knots_us: np.ndarray, values: Tensor, angular: Tensor) ->
     lo_t = torch.as_tensor(lo, device=values.device)
     hi_t = torch.as_tensor(hi, device=values.device)
 
-    def lerp(y: Tensor) -> Tensor:  # y (M, K, C)
+    def lerp(y: Tensor) -> Tensor:  # y (M, J, C)
         y_lo, y_hi = y[:, lo_t], y[:, hi_t]
         return (y_hi - y_lo) / den[:, None] * dx[:, None] + y_lo
 
@@ -131,7 +126,7 @@ def proposal_reference_poses(trajectories: Tensor) -> Tensor:
     M = trajectories.shape[0]
     zero = trajectories.new_zeros(M, 1, 3)
     poses = torch.cat([zero, trajectories], 1)
-    heading = torch.atan2(torch.sin(poses[..., 2]), torch.cos(poses[..., 2]))
+    heading = normalize_angle(poses[..., 2])
     knots = PROPOSAL_KNOTS_US if trajectories.shape[1] == 8 else np.arange(trajectories.shape[1] + 1, dtype=np.int64) * 500_000
     xy, th = interpolate_states(knots, poses[..., :2], heading)
     return torch.cat([xy, th.unsqueeze(-1)], -1)
@@ -192,7 +187,7 @@ def fit_profiles(ref: Tensor) -> tuple[Tensor, Tensor]:
     ref = ref.to(torch.float64)
     dxy = ref[:, 1:, :2] - ref[:, :-1, :2]
     th = ref[:, :-1, 2]
-    dth = _atan2_wrap(ref[:, 1:, 2] - ref[:, :-1, 2])
+    dth = normalize_angle(ref[:, 1:, 2] - ref[:, :-1, 2])
     p = torch.cos(th) * dxy[..., 0] + torch.sin(th) * dxy[..., 1]
     W = torch.as_tensor(_velocity_map(NUM_STEPS), dtype=ref.dtype, device=ref.device)
     v = p @ W.T
@@ -302,7 +297,7 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
         g0 = (ck * a_after).sum(1)
         g1 = ck.sum(1)
         e0 = e_lat + sum_a * e_head + A02 * steer + g0
-        e1 = _atan2_wrap(e_head + A12 * steer + g1)
+        e1 = normalize_angle(e_head + A12 * steer + g1)
         # Q = diag(1, 10, 0): the (wrapped) steering entry of the free response carries no weight
         sr_lqr = -(B0 * q0 * e0 + B1 * q1 * e1) / (B0 * q0 * B0 + B1 * q1 * B1 + LAT_R)
         a_cmd = torch.where(stop, -STOP_GAIN * (vx - v_ref), a_lqr)

@@ -16,11 +16,6 @@ import numpy as np
 DS = 0.2  # m between path samples: fine enough that linear interpolation error is < 1 mm
 
 
-def wrap(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
 @dataclass
 class Path:
     """Arc-length sampled path.
@@ -194,7 +189,7 @@ def boundary_indices(path: Path, s0: float, s1: float, sagitta_m: float = 0.02, 
 
 
 def strip_polygon(path: Path, idx: np.ndarray, d_right: np.ndarray | float, d_left: np.ndarray | float) -> np.ndarray:
-    """Ring (K, 2) of the strip between lateral offsets d_right < d_left over the samples `idx`.
+    """Ring (V, 2) of the strip between lateral offsets d_right < d_left over the samples `idx`.
 
     Offsets may vary along the path (arrays over all samples) for tapers. The ring runs along the
     right edge forwards and back along the left edge (counter-clockwise).

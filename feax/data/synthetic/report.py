@@ -11,9 +11,13 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import cv2
 import numpy as np
+import torch
 
 from feax.data.scene import Scene
+from feax.geometry.curvature import curvature_profile
+from feax.geometry.se2 import box_corners_np
 from feax.types import PACIFICA, AgentType, PolygonType
 
 # BGR colours
@@ -31,7 +35,6 @@ def render_bev(scene: Scene, size_px: int = 480, extent_m: tuple[float, float, f
     agents as boxes (vehicles blue, pedestrians red, static objects orange) with their 5 s
     trail, ego green with its history and expert future.
     """
-    import cv2
 
     x0, x1, y0, y1 = extent_m
     scale = size_px / (x1 - x0)
@@ -62,25 +65,19 @@ def render_bev(scene: Scene, size_px: int = 480, extent_m: tuple[float, float, f
         if len(trail) > 1:
             cv2.polylines(img, [px(trail)], False, tuple(int(c * 0.6) for c in col), 1, cv2.LINE_AA, shift=2)
         b = scene.agent_boxes[0, n]
-        cv2.fillPoly(img, [px(_corners(b[:2], b[2], b[3], b[4]))], col, cv2.LINE_AA, shift=2)
-    ego = _corners(np.array([PACIFICA.rear_axle_to_center, 0.0]), 0.0, PACIFICA.length, PACIFICA.width)
+        cv2.fillPoly(img, [px(box_corners_np(b))], col, cv2.LINE_AA, shift=2)
+    ego = box_corners_np(np.array([PACIFICA.rear_axle_to_center, 0.0, 0.0, PACIFICA.length, PACIFICA.width]))
     cv2.fillPoly(img, [px(ego)], (60, 220, 60), cv2.LINE_AA, shift=2)
     for p in scene.expert_future:
         c = np.array([p[0], p[1]]) + PACIFICA.rear_axle_to_center * np.array([math.cos(p[2]), math.sin(p[2])])
-        cv2.polylines(img, [px(_corners(c, p[2], PACIFICA.length, PACIFICA.width))], True, (60, 220, 60), 1, cv2.LINE_AA, shift=2)
+        box = np.array([c[0], c[1], p[2], PACIFICA.length, PACIFICA.width])
+        cv2.polylines(img, [px(box_corners_np(box))], True, (60, 220, 60), 1, cv2.LINE_AA, shift=2)
     cv2.polylines(img, [px(scene.ego_history[:, :2])], False, (200, 255, 200), 1, cv2.LINE_AA, shift=2)
     label = title or scene.token
     v = float(np.hypot(*scene.ego_velocity))
     cmd = ["left", "straight", "right", "unknown"][int(np.argmax(scene.driving_command))]
     cv2.putText(img, f"{label}  v0={v:.1f} m/s  cmd={cmd}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return img
-
-
-def _corners(center: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:
-    c, s = math.cos(heading), math.sin(heading)
-    f = np.array([c, s]) * length / 2
-    l = np.array([-s, c]) * width / 2
-    return np.stack([center + f + l, center - f + l, center - f - l, center + f - l])
 
 
 def scene_kind(scene: Scene) -> str:
@@ -96,9 +93,7 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
     - ``stop_or_brake``: the expert, moving at t0 (> 1 m/s), comes to < 0.5 m/s within 4 s, or
       loses >= 2 m/s within some 1 s window (strong deceleration).
     """
-    import torch
 
-    from feax.geometry.curvature import curvature_profile
 
     fut = scene.expert_future.astype(np.float64)
     v0 = float(np.hypot(*scene.ego_velocity))
@@ -168,7 +163,6 @@ def build_report(scenes: Iterable[Scene], out_dir: str | Path | None = None, pic
     if rejections is not None:
         rep["rejections"] = rejections
     if out_dir is not None:
-        import cv2
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

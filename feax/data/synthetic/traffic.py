@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from feax.data.synthetic.paths import Path
+from feax.geometry.se2 import wrap_angle_np
 from feax.types import PACIFICA, AgentType
 
 DT = 0.1
@@ -211,8 +212,8 @@ def simulate_ego(
     """Kinematic-bicycle expert along `path` from rear-axle arc length `s_init` at t = -1.5 s.
 
     Args:
-        lead_s, lead_v: (NUM_STEPS, K) arc length (box centre) and speed of the vehicles on the
-            ego path (its IDM leaders); lead_len (K,) their lengths.
+        lead_s, lead_v: (NUM_STEPS, N) arc length (box centre) and speed of the N vehicles on
+            the ego path (its IDM leaders); lead_len (N,) their lengths.
         stop_lines: virtual obstacles (pedestrian crossings).
 
     Returns:
@@ -261,7 +262,7 @@ def simulate_ego(
         rx, ry, rh, rk, rv = ref(s)
         c, sn = math.cos(rh), math.sin(rh)
         e_lat = -(x - rx) * sn + (y - ry) * c
-        e_h = (h - rh + math.pi) % (2 * math.pi) - math.pi
+        e_h = float(wrap_angle_np(h - rh))
         # speed: IDM behind the nearest leader / stop line, capped by the curvature envelope ahead
         gap, v_l = math.inf, 0.0
         front_s = s + front
