@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import json
 import os
-from feax.io import atomic_open, atomic_path
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
 import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import save_file
+
+from feax.io import atomic_open, atomic_path
 
 STORE_FORMAT = "feax-feature-store"
 STORE_VERSION = 1
@@ -44,15 +47,6 @@ class MissingFeatureError(KeyError):
         return str(self.args[0]) if self.args else ""
 
 
-def _safetensors():
-    try:
-        from safetensors import safe_open
-        from safetensors.numpy import save_file
-    except ImportError as exc:  # a core dependency; only a broken install lands here
-        raise ImportError("the feature store needs safetensors: pip install safetensors") from exc
-    return safe_open, save_file
-
-
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     with atomic_open(path, "wb") as fh:
         fh.write(data)
@@ -64,7 +58,6 @@ def _shard_names(root: Path) -> list[str]:
 
 def _read_shard_header(path: Path) -> tuple[list[str], dict[str, str], dict[str, tuple[tuple[int, ...], str]]]:
     """Keys, metadata and (shape, dtype) per key of one shard, reading only its header."""
-    safe_open, _ = _safetensors()
     try:
         with safe_open(str(path), framework="numpy") as f:
             keys = list(f.keys())
@@ -199,7 +192,6 @@ class FeatureStore:
             self._pid = os.getpid()
         h = self._handles.get(shard)
         if h is None:
-            safe_open, _ = _safetensors()
             path = self.root / shard
             try:
                 h = safe_open(str(path), framework="numpy")
@@ -323,7 +315,6 @@ class FeatureStoreWriter:
         """Write the queued tokens as one shard, then the index (both atomically)."""
         if not self._buffer:
             return
-        _, save_file = _safetensors()
         name = f"{SHARD_PREFIX}{self._next_shard:05d}{SHARD_SUFFIX}"
         path = self.root / name
         with atomic_path(path) as tmp:

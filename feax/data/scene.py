@@ -1,25 +1,27 @@
-"""The scene exchange format v1 (`shared/specs/scene-format.md`): read, write, validate, collate.
+"""The scene exchange format v1 (`shared/specs/scene-format.md`): the Scene, read, write, validate.
 
 A scene file is an ``.npz`` holding one scene, or a shard of S scenes with a leading scene
 axis, padded ragged keys and ``num_*`` valid lengths. Every read is validated; every write is
 atomic (temporary file, then rename) and byte-deterministic (fixed zip timestamps), so the same
-scenes always give the same bytes.
+scenes always give the same bytes. Batching (`collate_scenes`, `uncollate`) is in
+`feax.data.batch`, proposals files (`read_proposals`) in `feax.data.proposals`; both names stay
+importable from here.
 """
 from __future__ import annotations
 
+import importlib
 import io
 import os
-
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
-import torch
 
+from feax.data.proposals import ProposalsFormatError, read_proposals  # noqa: F401  (their old home)
 from feax.io import atomic_open
-from feax.types import NUM_AGENT_STEPS, NUM_HISTORY, NUM_POSES, AgentType, PolygonType, SceneBatch
+from feax.types import NUM_AGENT_STEPS, NUM_HISTORY, NUM_POSES, AgentType, PolygonType
 
 FORMAT_VERSION = 1
 
@@ -416,148 +418,15 @@ def write_shard(path: str | os.PathLike, scenes: Sequence[Scene]) -> Path:
     return write_npz(path, stack_shard(scenes))
 
 
-# --------------------------------------------------------------------------------------------
-# Collate
-# --------------------------------------------------------------------------------------------
-def _pad_stack(arrs: Sequence[np.ndarray], axis: int, size: int | None = None, value: float = 0) -> np.ndarray:
-    n = max([a.shape[axis] for a in arrs] + [size or 0, 1])
-    out = []
-    for a in arrs:
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (0, n - a.shape[axis])
-        out.append(np.pad(a, pad, constant_values=value))
-    return np.stack(out)
+# batching moved to feax.data.batch, which imports this module: its names stay importable from
+# here, resolved on first use (PEP 562) so that no import cycle forms
+_MOVED = {
+    "collate_scenes": "feax.data.batch",
+    "uncollate": "feax.data.batch",
+}
 
 
-def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarray]] | None = None) -> SceneBatch:
-    """Pad scenes into one SceneBatch (see its docstring for shapes and padding rules).
-
-    Args:
-        scenes: B scenes.
-        extras: optional per-scene dicts of equally shaped arrays (e.g. rasters) to stack.
-    """
-    B = len(scenes)
-    P = max([s.num_polygons for s in scenes] + [1])
-    V = max([int(np.diff(s.polygon_offsets).max(initial=0)) for s in scenes] + [3])
-    polys = np.zeros((B, P, V, 2), np.float32)
-    nverts = np.zeros((B, P), np.int64)
-    ptypes = np.full((B, P), -1, np.int64)
-    pids = np.zeros((B, P), np.int64)
-    on_route = np.zeros((B, P), bool)
-    for b, s in enumerate(scenes):
-        route = set(s.route_lane_ids.tolist())
-        for i in range(s.num_polygons):
-            ring = s.polygon(i)
-            polys[b, i, : len(ring)] = ring
-            polys[b, i, len(ring) :] = ring[0]  # closing padding: zero-length edges
-            nverts[b, i] = len(ring)
-            t = int(s.polygon_types[i])
-            ptypes[b, i] = t
-            pids[b, i] = s.polygon_ids[i]
-            on_route[b, i] = t in PolygonType.LANES and int(s.polygon_ids[i]) in route
-    route_ids = _pad_stack([s.route_lane_ids for s in scenes], 0)
-    route_mask = _pad_stack([np.ones(len(s.route_lane_ids), bool) for s in scenes], 0)
-    # pad the centerline by repeating its last vertex so that projection code stays finite
-    L = max([len(s.centerline) for s in scenes] + [1])
-    center = np.zeros((B, L, 3), np.float32)
-    center_mask = np.zeros((B, L), bool)
-    for b, s in enumerate(scenes):
-        n = len(s.centerline)
-        if n:
-            center[b, :n] = s.centerline
-            center[b, n:] = s.centerline[-1]
-            center_mask[b, :n] = True
-    boxes = _pad_stack([s.agent_boxes for s in scenes], 1)
-    valid = _pad_stack([s.agent_valid for s in scenes], 1)
-    atypes = _pad_stack([s.agent_types.astype(np.int64) for s in scenes], 0, value=-1)
-    avel = _pad_stack([s.agent_velocity for s in scenes], 0)
-    aids = _pad_stack([s.agent_ids for s in scenes], 0)
-    amask = _pad_stack([np.ones(s.num_agents, bool) for s in scenes], 0)
-    ref = np.zeros((B, NUM_AGENT_STEPS, 3), np.float32)
-    has_ref = np.zeros(B, bool)
-    for b, s in enumerate(scenes):
-        if s.reference_trajectory is not None:
-            ref[b] = s.reference_trajectory
-            has_ref[b] = True
-    t = torch.from_numpy
-    extra_t: dict[str, torch.Tensor] = {}
-    if extras:
-        for key in extras[0]:
-            extra_t[key] = t(np.stack([np.asarray(e[key]) for e in extras]))
-    return SceneBatch(
-        tokens=[s.token for s in scenes],
-        ego_history=t(np.stack([s.ego_history for s in scenes]).astype(np.float32)),
-        ego_velocity=t(np.stack([s.ego_velocity for s in scenes]).astype(np.float32)),
-        ego_acceleration=t(np.stack([s.ego_acceleration for s in scenes]).astype(np.float32)),
-        driving_command=t(np.stack([s.driving_command for s in scenes]).astype(np.float32)),
-        expert_future=t(np.stack([s.expert_future for s in scenes]).astype(np.float32)),
-        polygons=t(polys),
-        polygon_num_vertices=t(nverts),
-        polygon_types=t(ptypes),
-        polygon_ids=t(pids),
-        polygon_on_route=t(on_route),
-        polygon_mask=t(ptypes >= 0),
-        route_lane_ids=t(route_ids.astype(np.int64)),
-        route_lane_mask=t(route_mask),
-        centerline=t(center),
-        centerline_mask=t(center_mask),
-        agent_boxes=t(boxes.astype(np.float32)),
-        agent_valid=t(valid),
-        agent_types=t(atypes),
-        agent_velocity=t(avel.astype(np.float32)),
-        agent_ids=t(aids.astype(np.int64)),
-        agent_mask=t(amask),
-        reference_trajectory=t(ref),
-        has_reference=t(has_ref),
-        speed_limit=t(np.asarray([s.speed_limit for s in scenes], np.float32)),
-        extras=extra_t,
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# Proposals files (scene-format.md, "Proposals files")
-# --------------------------------------------------------------------------------------------
-class ProposalsFormatError(ValueError):
-    """A proposals file breaks the format; the message names the file (and the token or key)."""
-
-
-def read_proposals(path: str | os.PathLike, *, finite: bool = False) -> tuple[list[str], np.ndarray]:
-    """Read and check a proposals file.
-
-    Args:
-        path: ``.npz`` with ``tokens`` (S,) str and ``trajectories`` (S, K, 8, 3) float (poses at
-            t = 0.5 .. 4.0 s in each scene's t0 rear-axle frame, metres / radians).
-        finite: also reject NaN / inf poses (naming the first bad token).
-
-    Returns:
-        (S tokens, (S, K, 8, 3) array in the file's float dtype).
-    """
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ProposalsFormatError(f"proposals file {path}: no such file") from None
-    except Exception as exc:
-        raise ProposalsFormatError(f"proposals file {path}: not a readable .npz ({exc})") from None
-    for key in ("tokens", "trajectories"):
-        if key not in data:
-            raise ProposalsFormatError(f"proposals file {path}: missing key {key!r} (needs 'tokens' (S,) and 'trajectories' (S, K, 8, 3))")
-    tokens, traj = np.asarray(data["tokens"]), np.asarray(data["trajectories"])
-    if tokens.ndim != 1 or tokens.dtype.kind != "U":
-        raise ProposalsFormatError(f"proposals file {path}: 'tokens' must be a 1-D str array, got {tokens.dtype} {tokens.shape}")
-    if traj.ndim != 4 or traj.shape[0] != tokens.shape[0] or traj.shape[2:] != (NUM_POSES, 3):
-        raise ProposalsFormatError(f"proposals file {path}: 'trajectories' must be (S={tokens.shape[0]}, K, 8, 3), got shape {traj.shape}")
-    if traj.dtype.kind != "f":
-        raise ProposalsFormatError(f"proposals file {path}: 'trajectories' must be floating point, got {traj.dtype}")
-    toks = [str(t) for t in tokens]
-    seen: set[str] = set()
-    for t in toks:
-        if t in seen:
-            raise ProposalsFormatError(f"proposals file {path}: token {t!r} appears twice")
-        seen.add(t)
-    if finite:
-        bad = ~np.isfinite(traj).reshape(len(toks), -1).all(-1)
-        if bad.any():
-            raise ProposalsFormatError(f"proposals file {path}: token {toks[int(np.flatnonzero(bad)[0])]!r} has a non-finite pose")
-    return toks, traj
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,8 +18,12 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
+from feax.data.converters.common import read_camera_paths
 from feax.data.features import FeatureStoreWriter
+from feax.data.scene import read_scenes, scene_files
 
 EXTRA_HINT = 'pip install "feax[vlm]"'
 COMMAND_TEXT = ("turn left", "go straight", "turn right", "unknown")
@@ -36,8 +40,8 @@ class FeatureCacheError(RuntimeError):
 
 def _transformers():
     try:
-        import transformers
-        from PIL import Image  # noqa: F401
+        import transformers  # optional: transformers
+        from PIL import Image  # noqa: F401  optional: pillow
     except ImportError as exc:
         raise ImportError(f"feax cache-features needs transformers and pillow ({exc.name} is missing): {EXTRA_HINT}") from None
     return transformers
@@ -66,7 +70,6 @@ def scene_prompt(scene, template: str = DEFAULT_PROMPT) -> str:
 def load_vlm(model_path: str | os.PathLike, device: str = "cpu", dtype: str = "float32", trust_remote_code: bool = False):
     """(processor, model) from a local folder, in eval mode. Never downloads."""
     transformers = _transformers()
-    import torch
 
     path = Path(model_path)
     if not path.is_dir():
@@ -97,7 +100,6 @@ def _chat_text(processor, prompt: str) -> str:
 def hidden_states(processor, model, images: Sequence, prompts: Sequence[str], layer: int = -1) -> list[np.ndarray]:
     """One forward pass over a batch; returns per sample the (S_b, C) hidden states of `layer`
     at the sample's non-padding positions."""
-    import torch
 
     texts = [_chat_text(processor, p) for p in prompts]
     kwargs = {"padding": True} if len(texts) > 1 else {}
@@ -119,8 +121,6 @@ def hidden_states(processor, model, images: Sequence, prompts: Sequence[str], la
 
 def iter_scene_images(paths: Sequence[str | os.PathLike], sensor_root: str | os.PathLike | None) -> Iterator[tuple[object, Path]]:
     """(scene, front image path) of every scene under files/folders."""
-    from feax.data.convert_common import read_camera_paths
-    from feax.data.scene import read_scenes, scene_files
 
     root = Path(sensor_root) if sensor_root is not None else None
     for f in scene_files(paths):
@@ -152,10 +152,8 @@ def cache_features(
 
     Returns {"computed": n, "already": m, "width": C}.
     """
-    from PIL import Image
-    from tqdm import tqdm
+    from PIL import Image  # optional: pillow
 
-    import torch
 
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"

@@ -11,7 +11,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from feax.data.scene import Scene, collate_scenes
+from feax.data.batch import collate_scenes
+from feax.data.scene import Scene
+from feax.data.synthetic.report import scene_kind
+from feax.scoring.pdm import PDMScorer
 from feax.types import NUM_POSES, POSE_DT
 
 BASELINES = ("expert", "pdm_closed", "constant_velocity")
@@ -32,8 +35,6 @@ def baseline_scores(scenes: Sequence[Scene], batch_size: int = 32) -> dict[str, 
     Returns:
         baseline -> {"pdms", "nc", "dac", "ttc", "ep", "comfort": (B,) arrays, "kind": (B,) str}.
     """
-    from feax.data.synthetic.report import scene_kind
-    from feax.scoring.pdm import PDMScorer
 
     scorer = PDMScorer()
     cols = ("pdms", "nc", "dac", "ttc", "ep", "comfort")

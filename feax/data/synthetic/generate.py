@@ -10,6 +10,7 @@ skips shards whose file matches the manifest checksum (resume after interruption
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import os
 import zlib
 from collections import Counter
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
 from feax.data.scene import FORMAT_VERSION, Scene, read_scenes, write_shard
 from feax.data.synthetic.manifest import (
@@ -29,6 +32,9 @@ from feax.data.synthetic.manifest import (
     sha256_file,
     write_stats,
 )
+from feax.data.synthetic.maps import HARD_RANGES, SCENE_TYPES, TRAIN_RANGES
+from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+from feax.scoring.pdm_closed import pdm_closed_trajectory
 
 GENERATOR = "feax.data.synthetic"
 GENERATOR_VERSION = "2"  # bump whenever the same seed would give different scenes
@@ -44,8 +50,6 @@ def _split_code(split: str) -> int:
 
 
 def _ranges(split: str):
-    from feax.data.synthetic.maps import HARD_RANGES, TRAIN_RANGES
-
     return HARD_RANGES if split == "test-hard" else TRAIN_RANGES
 
 
@@ -64,10 +68,7 @@ def shard_plan(sizes: dict[str, int], shard_size: int) -> list[tuple[str, int, i
 
 def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True) -> tuple[list[Scene], int, Counter]:
     """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons."""
-    import torch
 
-    from feax.data.synthetic.maps import SCENE_TYPES
-    from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
 
     torch.set_num_threads(1)
     ranges = _ranges(split)
@@ -107,7 +108,6 @@ def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_s
 def add_reference(scenes: list[Scene], batch: int = 1) -> None:
     """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place (one scene at a time: padding a
     batch to its largest scene made PDM-Closed slower per scene, measured 0.32 s at 1 vs 0.72 s at 32)."""
-    from feax.scoring.pdm_closed import pdm_closed_trajectory
 
     for i in range(0, len(scenes), batch):
         part = scenes[i : i + batch]
@@ -125,8 +125,6 @@ def _work(task: tuple) -> dict:
 
 
 def _init_worker() -> None:
-    import torch
-
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -203,7 +201,6 @@ def generate_dataset(
     total = sum(c for _, _, c in plan)
     bar = None
     if progress:
-        from tqdm import tqdm
 
         bar = tqdm(total=total, initial=sum(e.count for e in done.values()), unit="scene", desc=f"feax generate {out.name}", dynamic_ncols=True)
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
@@ -219,7 +216,6 @@ def generate_dataset(
             for r in map(_work, todo):
                 finish(r)
         else:
-            import multiprocessing as mp
 
             ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
             with ctx.Pool(n_workers, initializer=_init_worker) as pool:
@@ -237,8 +233,6 @@ def generate_dataset(
 
 
 def _mix() -> dict[str, float]:
-    from feax.data.synthetic.scenes import SCENE_MIX
-
     return dict(SCENE_MIX)
 
 

@@ -16,10 +16,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from feax.io import atomic_open
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from feax.data.scene import read_scenes, scene_files
+from feax.io import atomic_open
 
 MANIFEST_NAME = "manifest.json"
 STATS_NAME = "stats.json"
@@ -160,7 +164,6 @@ def split_shard_files(root: str | os.PathLike, split: str, verify: bool = True) 
     folder = root / split
     if not folder.is_dir():
         raise FileNotFoundError(f"dataset {root}: no split {split!r} (no manifest entry and no folder {folder})")
-    from feax.data.scene import read_scenes, scene_files
 
     return [(f, len(read_scenes(f))) for f in scene_files(folder)]
 
@@ -182,7 +185,6 @@ def compute_expert_stats(expert_futures) -> dict[str, list[float]]:
     Returns:
         ``{"x": [min, max], "y": [min, max], "heading": [min, max]}`` (plain floats).
     """
-    import numpy as np
 
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)

@@ -32,6 +32,7 @@ from feax.data.synthetic.traffic import (
 from feax.geometry.boxes import ego_footprint
 from feax.geometry.curvature import curvature_profile
 from feax.geometry.polygons import points_in_polygons
+from feax.geometry.se2 import boxes_overlap_np, poses_to_rel_np, rotate_np, to_rel_np
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
 
 # scene type -> probability (the mix is tuned so the benchmark discriminates; see docs/synthetic.md)
@@ -87,26 +88,7 @@ def _overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 
     d2 = (b[..., 0] - a[:, None, 0]) ** 2 + (b[..., 1] - a[:, None, 1]) ** 2
     cols = np.flatnonzero((d2 <= reach**2).any(0))
     if len(cols):
-        out[:, cols] = sat_overlap(a[:, None, :], b[:, cols], grow_l, grow_w)
-    return out
-
-
-def sat_overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 0.0) -> np.ndarray:
-    """Separating-axis overlap of oriented boxes (..., 5) = (x, y, heading, length, width),
-    broadcast against each other; box a grown by grow_l / grow_w on each side. Closed sets."""
-    ha_l, ha_w = a[..., 3] / 2 + grow_l, a[..., 4] / 2 + grow_w
-    hb_l, hb_w = b[..., 3] / 2, b[..., 4] / 2
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    # bounding circles first: most pairs are far apart
-    near = dx * dx + dy * dy <= (np.hypot(ha_l, ha_w) + np.hypot(hb_l, hb_w)) ** 2
-    if not near.any():
-        return near
-    ca, sa, cb, sb = np.cos(a[..., 2]), np.sin(a[..., 2]), np.cos(b[..., 2]), np.sin(b[..., 2])
-    out = near
-    for ux, uy in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
-        ra = ha_l * np.abs(ca * ux + sa * uy) + ha_w * np.abs(-sa * ux + ca * uy)
-        rb = hb_l * np.abs(cb * ux + sb * uy) + hb_w * np.abs(-sb * ux + cb * uy)
-        out = out & (np.abs(dx * ux + dy * uy) <= ra + rb)
+        out[:, cols] = boxes_overlap_np(a[:, None, :], b[:, cols], grow_l, grow_w)
     return out
 
 
@@ -190,7 +172,56 @@ def generate_scene(
     rng: np.random.Generator, token: str, ranges: MapRanges, kind: str | None = None, log_name: str = "", lead: str | None = None
 ) -> tuple[Scene, SceneInfo]:
     """Draw one scene (of type `kind` and lead situation `lead` when given, else drawn from the
-    mix); raises `Rejected` when the expert breaks a check."""
+    mix); raises `Rejected` when the expert breaks a check.
+
+    The steps, in the order they draw from `rng` (the order is part of the seed contract):
+    :func:`_drive` (map, traffic, pedestrians, the expert), :func:`_agents` (movers, parked,
+    static objects, culled around the expert), :func:`_to_t0_frame` (the t0 rear-axle frame),
+    :func:`_check_expert` and :func:`_assemble` (the scene-format arrays).
+    """
+    d = _drive(rng, ranges, kind, lead)
+    agents = _agents(rng, d)
+    frame = _to_t0_frame(d)
+    prof = _check_expert(frame)
+    return _assemble(rng, token, log_name, d, agents, frame, prof)
+
+
+@dataclass
+class _Drive:
+    """The simulated world of a draft scene, in the map frame."""
+
+    kind: str
+    lead: str
+    m: SceneMap
+    vehicles: list[Vehicle]
+    vehicle_poses: np.ndarray  # (T, N, 3) vehicle centre poses at 10 Hz
+    peds: list[Pedestrian]
+    ego_run: dict[str, np.ndarray]  # simulate_ego's output: pose (T, 3) rear axle, s, v, a, yaw_rate
+
+
+@dataclass
+class _Agents:
+    """Every object of the scene (T, N, 5) boxes with their type, and which survive the culling."""
+
+    boxes: list[np.ndarray]  # N of (T, 5) centre x, y, heading, length, width
+    types: list[int]
+    movable: list[bool]
+    keep: np.ndarray  # (N,) bool
+
+
+@dataclass
+class _Frame:
+    """The t0 rear-axle frame: its origin in the map frame and the expert and map in it."""
+
+    origin: np.ndarray  # (3,) t0 rear-axle pose in the map frame
+    ego_local: np.ndarray  # (T, 3) expert rear-axle poses, t0 frame
+    polys: list[np.ndarray]  # rings within MAP_RADIUS, t0 frame, float32
+    ptypes: list[int]
+    pids: list[int]
+
+
+def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: str | None) -> _Drive:
+    """Map, ego parameters, traffic and pedestrians, and the expert driven through them."""
     kind = kind or _choose(rng, SCENE_MIX)
     m = BUILDERS[kind](rng, ranges)
     path = m.ego_path
@@ -246,8 +277,14 @@ def generate_scene(
             stops.append(StopLine(s_c - 1.6, t_in - 2.0, t_out))
     ego_run = simulate_ego(path, s_init, v_init, ego, s_lead, speeds[:, lead_idx] if lead_idx else np.zeros((NUM_STEPS, 0)),
                            np.array([vehicles[i].length for i in lead_idx]), stops)
+    return _Drive(kind, lead, m, vehicles, poses, peds, ego_run)
+
+
+def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
+    """Agents: movers, parked cars, static objects; movers near the expert's path are culled,
+    and an essential object the expert hits rejects the draft."""
+    m, vehicles, poses, peds, ego_run = d.m, d.vehicles, d.vehicle_poses, d.peds, d.ego_run
     pose = ego_run["pose"]
-    # ---------------------------------------------------------------- agents: movers, parked, static
     boxes = [np.concatenate([poses[:, i], np.full((NUM_STEPS, 1), a.length), np.full((NUM_STEPS, 1), a.width)], -1) for i, a in enumerate(vehicles)]
     types = [AgentType.VEHICLE] * len(vehicles)
     movable = [a.stream != 0 and a.behaviour != "stopped" for a in vehicles]
@@ -278,12 +315,12 @@ def generate_scene(
         # culling margin: grown ego and its 0.3 / 0.6 / 0.9 s constant-velocity projections (PDM TTC)
         near = _overlap(ego_boxes[: LAST_CHECK_INDEX + 1], B[: LAST_CHECK_INDEX + 1], 1.0, 0.8)
         v = ego_run["v"]
-        for d in (3, 6, 9):
+        for dk in (3, 6, 9):
             proj = ego_boxes[: LAST_CHECK_INDEX + 1].copy()
-            shift = v[: LAST_CHECK_INDEX + 1] * 0.1 * d
+            shift = v[: LAST_CHECK_INDEX + 1] * 0.1 * dk
             proj[:, 0] += shift * np.cos(proj[:, 2])
             proj[:, 1] += shift * np.sin(proj[:, 2])
-            near |= _overlap(proj, B[d : LAST_CHECK_INDEX + 1 + d], 0.3, 0.3)
+            near |= _overlap(proj, B[dk : LAST_CHECK_INDEX + 1 + dk], 0.3, 0.3)
         # movers that ever enter the route corridor ahead would block any planner that follows the
         # route (PDM-Closed included): only the ego's own leaders may stand on it
         s_now = float(ego_run["s"][T0_INDEX]) if m.ego_path is m.route else float(m.route.project(pose[T0_INDEX : T0_INDEX + 1, :2])[0])
@@ -323,52 +360,60 @@ def generate_scene(
                 others = np.array([i for i in idx if i != j and keep[i] and (i < j or not movable[i])], np.int64)
                 if len(others) and _overlap(B[T0_INDEX:, j], B[T0_INDEX:, others]).any():
                     keep[j] = False
-    # ---------------------------------------------------------------- frame: t0 rear axle
-    x0, y0, h0 = pose[T0_INDEX]
-    c, s = math.cos(h0), math.sin(h0)
-    R = np.array([[c, s], [-s, c]])  # world -> ego rotation
+    return _Agents(boxes, types, movable, keep)
 
-    def to_ego_xy(xy: np.ndarray) -> np.ndarray:
-        return (xy - np.array([x0, y0])) @ R.T
 
-    def to_ego_pose(p: np.ndarray) -> np.ndarray:
-        out = np.empty_like(p)
-        out[..., :2] = to_ego_xy(p[..., :2])
-        out[..., 2] = (p[..., 2] - h0 + math.pi) % (2 * math.pi) - math.pi
-        return out
-
-    ego_local = to_ego_pose(pose)
+def _to_t0_frame(d: _Drive) -> _Frame:
+    """Frame: the expert and the map polygons within MAP_RADIUS in the t0 rear-axle frame."""
+    pose = d.ego_run["pose"]
+    origin = np.asarray(pose[T0_INDEX], np.float64)
+    ego_local = poses_to_rel_np(pose, origin)
     # polygons within the map radius of the ego centre (NAVSIM's +-100 m square)
     centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
     polys, ptypes, pids = [], [], []
-    for pt, pid, ring in m.polygons:
-        loc = to_ego_xy(ring)
+    for pt, pid, ring in d.m.polygons:
+        loc = to_rel_np(ring, origin)
         lo, hi = loc.min(0) - centre, loc.max(0) - centre
         if (lo > MAP_RADIUS).any() or (hi < -MAP_RADIUS).any():
             continue
         polys.append(loc.astype(np.float32))
         ptypes.append(pt)
         pids.append(pid)
-    # ---------------------------------------------------------------- checks on the expert
-    drivable = [p for p, t in zip(polys, ptypes) if t in PolygonType.DRIVABLE]
-    _check_drivable(ego_local[: LAST_CHECK_INDEX + 1], drivable)
-    fut = ego_local[FUTURE_INDICES]
+    return _Frame(origin, ego_local, polys, ptypes, pids)
+
+
+def _check_expert(frame: _Frame):
+    """Checks on the expert: footprint on the drivable area at every 10 Hz step up to 4 s, and
+    the 2 Hz future within the adaptive curvature bound; returns the curvature profile."""
+    drivable = [p for p, t in zip(frame.polys, frame.ptypes) if t in PolygonType.DRIVABLE]
+    _check_drivable(frame.ego_local[: LAST_CHECK_INDEX + 1], drivable)
+    fut = frame.ego_local[FUTURE_INDICES]
     prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
     if bool(prof.violation.any()):
         raise Rejected("curvature")
-    # ---------------------------------------------------------------- assemble
+    return prof
+
+
+def _assemble(rng: np.random.Generator, token: str, log_name: str, d: _Drive, agents: _Agents, frame: _Frame, prof) -> tuple[Scene, SceneInfo]:
+    """Assemble: the scene-format arrays (route lanes, centerline, agents within MAP_RADIUS) and
+    the generator's SceneInfo."""
+    m, ego_run, pose, origin = d.m, d.ego_run, d.ego_run["pose"], frame.origin
+    boxes, types, movable, vehicles = agents.boxes, agents.types, agents.movable, d.vehicles
+    polys, ptypes, pids, ego_local = frame.polys, frame.ptypes, frame.pids, frame.ego_local
+    fut = ego_local[FUTURE_INDICES]
+    centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
     # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
     s_start = max(0.0, ego_run["s"][0] - 10.0) if m.ego_path is m.route else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
     s_end = min(m.route.length, s_start + 220.0)
     sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / 0.5)) + 1)
-    cl = to_ego_pose(m.route.at(sc))
-    agent_idx = np.flatnonzero(keep)
+    cl = poses_to_rel_np(m.route.at(sc), origin)
+    agent_idx = np.flatnonzero(agents.keep)
     if len(agent_idx):
         Bk = np.stack(boxes, 1)[:, agent_idx]
         Bl = Bk.copy()
-        Bl[..., :3] = to_ego_pose(Bk[..., :3])
+        Bl[..., :3] = poses_to_rel_np(Bk[..., :3], origin)
         dist = np.linalg.norm(Bl[T0_INDEX, :, :2] - centre, axis=-1)
         near_idx = np.flatnonzero(dist < MAP_RADIUS)
         Bl = Bl[:, near_idx]
@@ -377,7 +422,8 @@ def generate_scene(
         Bl = np.zeros((NUM_STEPS, 0, 5))
     agent_boxes = Bl[T0_INDEX : T0_INDEX + NUM_AGENT_STEPS].astype(np.float32)
     vel_world = np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
-    agent_vel = (vel_world @ R.T).astype(np.float32)
+    # + 0.0: no negative zeros, so the shards keep the bytes of generator version 2
+    agent_vel = (rotate_np(vel_world, -float(origin[2])) + 0.0).astype(np.float32)
     a_types = np.array([types[i] for i in agent_idx], np.int8)
     static = np.isin(a_types, AgentType.STATIC) | np.array([not movable[i] and (i >= len(vehicles) or vehicles[i].behaviour == "stopped") and types[i] != AgentType.PEDESTRIAN for i in agent_idx], bool)
     agent_vel[static] = 0.0
@@ -409,7 +455,7 @@ def generate_scene(
         speed_limit=float(m.speed_limit),
     )
     scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
-    info = SceneInfo(kind=kind, command=m.command, curve_radius=float(m.curve_radius), lead=lead, tags=dict(m.tags),
+    info = SceneInfo(kind=d.kind, command=m.command, curve_radius=float(m.curve_radius), lead=d.lead, tags=dict(m.tags),
                      expert_10hz=ego_local[: LAST_CHECK_INDEX + 1].copy())
     info.tags["v_t0"] = v_t0
     info.tags["min_future_speed"] = float(ego_run["v"][T0_INDEX : LAST_CHECK_INDEX + 1].min())
