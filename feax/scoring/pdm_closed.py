@@ -18,7 +18,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from feax.data.scene import Scene, collate_scenes
+from feax.data.batch import collate_scenes, uncollate
+from feax.data.scene import Scene
+from feax.scoring.simulator import initial_states, simulate
+from feax.scoring.subscores import aggregate, normalise_progress, score_states
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, SceneBatch
 
 # section 12.1
@@ -290,9 +293,6 @@ def pdm_closed_trajectory(scenes: Scene | Sequence[Scene] | SceneBatch, dtype: t
     Returns:
         (51, 3) for one Scene, else (B, 51, 3): rear-axle poses (x, y, heading) at t = 0 .. 5 s.
     """
-    from feax.scoring.pdm import normalise_progress, score_states, aggregate
-    from feax.scoring.simulator import initial_states, simulate
-
     single = isinstance(scenes, Scene)
     if single:
         scene_list = [scenes]
@@ -319,34 +319,4 @@ def pdm_closed_trajectory(scenes: Scene | Sequence[Scene] | SceneBatch, dtype: t
 
 def batch_to_scenes(batch: SceneBatch) -> list[Scene]:
     """Unpad a SceneBatch back into Scenes (the arrays the PDM-Closed planner reads)."""
-    scenes = []
-    for b in range(len(batch)):
-        pm = batch.polygon_mask[b].numpy()
-        nv = batch.polygon_num_vertices[b].numpy()[pm]
-        polys = batch.polygons[b].numpy()[pm]
-        verts = np.concatenate([polys[i, : nv[i]] for i in range(len(nv))]) if len(nv) else np.zeros((0, 2), np.float32)
-        am = batch.agent_mask[b].numpy()
-        cm = batch.centerline_mask[b].numpy()
-        scenes.append(
-            Scene(
-                token=batch.tokens[b],
-                ego_history=batch.ego_history[b].numpy(),
-                ego_velocity=batch.ego_velocity[b].numpy(),
-                ego_acceleration=batch.ego_acceleration[b].numpy(),
-                driving_command=batch.driving_command[b].numpy(),
-                expert_future=batch.expert_future[b].numpy(),
-                polygon_vertices=verts.astype(np.float32),
-                polygon_offsets=np.concatenate([[0], np.cumsum(nv)]).astype(np.int64),
-                polygon_types=batch.polygon_types[b].numpy()[pm].astype(np.int8),
-                polygon_ids=batch.polygon_ids[b].numpy()[pm],
-                route_lane_ids=batch.route_lane_ids[b].numpy()[batch.route_lane_mask[b].numpy()],
-                centerline=batch.centerline[b].numpy()[cm],
-                agent_boxes=batch.agent_boxes[b].numpy()[:, am],
-                agent_valid=batch.agent_valid[b].numpy()[:, am],
-                agent_types=batch.agent_types[b].numpy()[am].astype(np.int8),
-                agent_velocity=batch.agent_velocity[b].numpy()[am],
-                agent_ids=batch.agent_ids[b].numpy()[am],
-                speed_limit=float(batch.speed_limit[b]),
-            )
-        )
-    return scenes
+    return uncollate(batch)
