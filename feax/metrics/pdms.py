@@ -1,4 +1,5 @@
-"""torchmetrics for the NAVSIM v1 PDM score: subscore means and the causes of score-zero scenes.
+"""torchmetrics for the NAVSIM v1 PDM score: subscore means, the causes of score-zero scenes, and
+`PlanningScore` (both over the modules' plans). The figures are defined in `feax.metrics.functional`.
 
 Both metrics read a `feax.scoring.PDMResult` (one chosen proposal per scene) or a mapping of
 (B,) subscore tensors. All states are sums, so DDP synchronisation and ``merge_state`` are exact
@@ -9,53 +10,68 @@ reported as ``num_failed``; like NAVSIM's ``skipna`` averaging they are left out
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-SUBSCORES = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
-CAUSES = ("drivable_area", "collision", "both", "other")
+from feax.metrics.functional import FAILURE_CAUSES as CAUSES
+from feax.metrics.functional import (
+    SUBSCORES,
+    failure_cause_counts,
+    failure_cause_shares,
+    failure_causes,
+    subscore_columns,
+    subscore_means,
+    subscore_sums,
+)
+from feax.scoring.pdm import PDMResult, PDMScorer
+from feax.types import SceneBatch
+
+__all__ = ["PDMSFailureCauses", "PDMSMetrics", "PlanningScore", "failure_causes"]
 
 
-def _columns(result: Any, proposal: int) -> tuple[dict[str, Tensor], Tensor]:
-    """(name -> (B,) float64, (B,) bool failed) from a PDMResult or a mapping."""
-    if isinstance(result, Mapping):
-        missing = [k for k in SUBSCORES if k not in result]
-        if missing:
-            raise KeyError(f"PDMS metric update: missing subscore(s) {missing}; give a PDMResult or a dict with {list(SUBSCORES)}")
-        cols = {k: torch.as_tensor(result[k]).detach() for k in SUBSCORES}
-        failed = result.get("failed")
-        failed = torch.zeros_like(cols["pdms"], dtype=torch.bool) if failed is None else torch.as_tensor(failed).bool()
-    else:
-        cols = {k: getattr(result, k)[:, proposal].detach() for k in SUBSCORES}
-        failed = result.failed[:, proposal]
-    shapes = {tuple(v.shape) for v in cols.values()} | {tuple(failed.shape)}
-    if len(shapes) != 1 or len(next(iter(shapes))) != 1:
-        raise ValueError(f"PDMS metric update: every subscore must be a (B,) tensor, got shapes {sorted(shapes)}")
-    return {k: v.double() for k, v in cols.items()}, failed
+# the states are sums of the functional figures, so the class and the report agree
+def _add_subscore_states(m: Metric) -> None:
+    for name in SUBSCORES:
+        m.add_state(f"{name}_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+    m.add_state("scored", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+    m.add_state("failed", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
 
 
-def failure_causes(nc: Tensor, dac: Tensor, pdms: Tensor) -> dict[str, Tensor]:
-    """Why a scene scored 0: (B,) bool masks over score-zero scenes.
+def _update_subscores(m: Metric, cols: dict[str, Tensor], failed: Tensor) -> None:
+    sums = subscore_sums(cols, failed)
+    dev = m.scored.device
+    for name in SUBSCORES:
+        setattr(m, f"{name}_sum", getattr(m, f"{name}_sum") + sums[name].to(dev))
+    m.scored += sums["scored"].to(dev)
+    m.failed += sums["failed"].to(dev)
 
-    drivable_area: DAC 0 with no zeroing collision; collision: an at-fault collision with an
-    agent (NC 0) while DAC is 1; both: NC 0 and DAC 0; other: PDMS 0 with NC and DAC non-zero
-    (every weighted term 0).
 
-    Example:
-        >>> c = failure_causes(torch.tensor([1.0, 0.0, 0.0, 1.0]), torch.tensor([0.0, 1.0, 0.0, 1.0]), torch.tensor([0.0, 0.0, 0.0, 0.7]))
-        >>> [c[k].tolist() for k in ("drivable_area", "collision", "both", "other")]
-        [[True, False, False, False], [False, True, False, False], [False, False, True, False], [False, False, False, False]]
-    """
-    zero = pdms == 0
-    return {
-        "drivable_area": zero & (dac == 0) & (nc != 0),
-        "collision": zero & (nc == 0) & (dac != 0),
-        "both": zero & (nc == 0) & (dac == 0),
-        "other": zero & (nc != 0) & (dac != 0),
-    }
+def _compute_subscores(m: Metric) -> dict[str, Tensor]:
+    sums = {name: getattr(m, f"{name}_sum") for name in SUBSCORES}
+    return subscore_means({**sums, "scored": m.scored, "failed": m.failed})
+
+
+def _add_cause_states(m: Metric) -> None:
+    for name in (*CAUSES, "num_zero", "num_scored"):
+        m.add_state(name, torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+
+
+def _update_causes(m: Metric, cols: dict[str, Tensor], failed: Tensor) -> None:
+    counts = failure_cause_counts(cols["nc"], cols["dac"], cols["pdms"], ~failed)
+    dev = m.num_zero.device
+    for name, v in counts.items():
+        setattr(m, name, getattr(m, name) + v.to(dev))
+
+
+def _compute_causes(m: Metric) -> dict[str, Tensor]:
+    counts = {name: getattr(m, name) for name in (*CAUSES, "num_zero", "num_scored")}
+    out = failure_cause_shares(counts)
+    out["num_zero"] = m.num_zero
+    out["num_scored"] = m.num_scored
+    return out
 
 
 class PDMSMetrics(Metric):
@@ -87,35 +103,23 @@ class PDMSMetrics(Metric):
     def __init__(self, proposal: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.proposal = int(proposal)
-        for name in SUBSCORES:
-            self.add_state(f"{name}_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("scored", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("failed", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        _add_subscore_states(self)
 
     def update(self, result: Any) -> None:
-        cols, failed = _columns(result, self.proposal)
-        ok = ~failed.to(self.scored.device)
-        for name, v in cols.items():
-            state = getattr(self, f"{name}_sum")
-            setattr(self, f"{name}_sum", state + torch.where(ok, v.to(state.device), torch.zeros_like(v, device=state.device)).sum())
-        self.scored += ok.double().sum()
-        self.failed += (~ok).double().sum()
+        _update_subscores(self, *subscore_columns(result, self.proposal))
 
     def compute(self) -> dict[str, Tensor]:
-        n = self.scored
-        out = {k: torch.where(n > 0, getattr(self, f"{k}_sum") / n.clamp(min=1), torch.full_like(n, float("nan"))) for k in SUBSCORES}
-        out["num_scenes"] = self.scored + self.failed
-        out["num_failed"] = self.failed
-        return out
+        return _compute_subscores(self)
 
 
 class PDMSFailureCauses(Metric):
-    """Causes of score-zero scenes: drivable area, at-fault collision (NC 0), both, other.
+    """Causes of score-zero scenes: drivable area (DAC 0), at-fault collision (NC 0), both, other.
 
     As input to ``update``: as `PDMSMetrics`. ``compute`` returns the share of scored scenes
     with PDMS 0 (``zero_rate``), the share of those zero-score scenes per cause
-    (``drivable_area``, ``collision``, ``both``, ``other``; NaN when none scored 0) and the
-    counts ``num_zero`` and ``num_scored``.
+    (``drivable_area`` and ``collision`` each including ``both``, as the paper's Table 1;
+    ``other``; NaN when none scored 0, see `feax.metrics.functional`) and the counts
+    ``num_zero`` and ``num_scored``.
 
     Example:
         >>> m = PDMSFailureCauses()
@@ -133,26 +137,55 @@ class PDMSFailureCauses(Metric):
     def __init__(self, proposal: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.proposal = int(proposal)
-        for name in CAUSES:
-            self.add_state(name, torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("num_zero", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("num_scored", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        _add_cause_states(self)
 
     def update(self, result: Any) -> None:
-        cols, failed = _columns(result, self.proposal)
-        ok = ~failed
-        causes = failure_causes(cols["nc"], cols["dac"], cols["pdms"])
-        dev = self.num_zero.device
-        for name, mask in causes.items():
-            setattr(self, name, getattr(self, name) + (mask & ok).double().sum().to(dev))
-        self.num_zero += ((cols["pdms"] == 0) & ok).double().sum().to(dev)
-        self.num_scored += ok.double().sum().to(dev)
+        _update_causes(self, *subscore_columns(result, self.proposal))
 
     def compute(self) -> dict[str, Tensor]:
-        z = self.num_zero
-        nan = torch.full_like(z, float("nan"))
-        out = {name: torch.where(z > 0, getattr(self, name) / z.clamp(min=1), nan) for name in CAUSES}
-        out["zero_rate"] = torch.where(self.num_scored > 0, z / self.num_scored.clamp(min=1), nan)
-        out["num_zero"] = z
-        out["num_scored"] = self.num_scored
+        return _compute_causes(self)
+
+
+class PlanningScore(Metric):
+    """PDMS, subscores and failure causes of one plan per scene (NAVSIM v1), for the modules.
+
+    Scores with the shared `feax.scoring.PDMScorer` (``nan_policy="fail"``), unless the caller
+    passes the scores it already has (``update(..., scores=result)``: the modules score each
+    test plan once and hand the same result to the metric and to ``ResultsWriter``).
+    compute() returns {"pdms", "nc", "dac", "ddc", "ttc", "ep", "comfort"} (means over scored
+    scenes, in [0, 1]), "num_scenes", "num_failed", "num_zero" (score-zero scenes),
+    "zero_rate", and the shares of the score-zero scenes by cause: "zero_drivable_area",
+    "zero_collision" (each including "zero_both"), "zero_both", "zero_other".
+
+    Args:
+        scorer_dtype: "float64" (reference precision) or "float32".
+    """
+
+    is_differentiable = False
+    higher_is_better = True
+    full_state_update = False
+
+    def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.scorer = PDMScorer(dtype=scorer_dtype, nan_policy="fail")  # type: ignore[arg-type]
+        _add_subscore_states(self)
+        _add_cause_states(self)
+
+    def score(self, trajectories: Tensor, batch: SceneBatch) -> PDMResult:
+        """(B, H, 3) plans -> their PDMResult ((B, 1) scores)."""
+        return self.scorer.score(batch, trajectories[:, None].detach())
+
+    def update(self, trajectories: Tensor, batch: SceneBatch, scores: PDMResult | None = None) -> None:
+        """trajectories: (B, H, 3) one plan per scene, metres / radians; scores: their
+        PDMResult (proposal 0 is read) when already computed."""
+        res = self.score(trajectories, batch) if scores is None else scores
+        cols, failed = subscore_columns(res, 0)
+        _update_subscores(self, cols, failed)
+        _update_causes(self, cols, failed)
+
+    def compute(self) -> dict[str, Tensor]:
+        out = {k: v.float() for k, v in _compute_subscores(self).items()}
+        for k, v in _compute_causes(self).items():
+            if k != "num_scored":
+                out[k if k in ("zero_rate", "num_zero") else f"zero_{k}"] = v.float()
         return out

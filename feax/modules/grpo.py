@@ -30,6 +30,7 @@ from feax.grpo import (
     policy_loss,
     step_weights,
 )
+from feax.io import load_checkpoint
 from feax.modules.il import ILModule, _under_cli
 from feax.planner import DiffusionPlanner, Rollout
 from feax.rewards.base import Reward
@@ -208,8 +209,8 @@ class GRPOModule(ILModule):
                 f"first (`feax fit --config configs/il.yaml`) or point model.init_args.il_checkpoint at its checkpoint"
             )
         # weights only: loading an IL checkpoint never executes pickled code
-        ckpt = torch.load(p, map_location="cpu", weights_only=True)
-        state = ckpt.get("state_dict") if isinstance(ckpt, dict) else None
+        ckpt = load_checkpoint(p)
+        state = ckpt.get("state_dict")
         if not isinstance(state, dict):
             raise ValueError(f"IL checkpoint {str(p)!r} has no 'state_dict': is it a Lightning checkpoint of ILModule?")
         raw = {k[len("planner.") :]: v for k, v in state.items() if k.startswith("planner.")}
@@ -292,7 +293,7 @@ class GRPOModule(ILModule):
         if self.bc_weight > 0:
             if teacher_chain is None:
                 teacher_chain = self.teacher_chains(batch)
-            tlp = self.planner.chain_log_prob(batch, teacher_chain, self.eta, guidance=self.rollout_guidance)  # (B, S, K)
+            tlp = self.planner.chain_log_prob(batch, teacher_chain, self.eta, guidance=self.rollout_guidance)  # (B, bc_samples, K)
             bc = bc_loss(tlp.flatten(0, 1), self.step_reduction)
             total = total + self.bc_weight * bc
             terms["loss/bc"] = bc.detach()

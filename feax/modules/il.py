@@ -9,16 +9,33 @@ from __future__ import annotations
 
 import copy
 import math
+import zlib
 from typing import Any
 
 import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
-from torchmetrics import MeanMetric, Metric, MetricCollection
+from torchmetrics import MeanMetric, MetricCollection
 
 from feax.guidance.base import GuidanceContext
+from feax.metrics.displacement import DisplacementError
+from feax.metrics.pdms import PlanningScore
+from feax.metrics.violations import (
+    CurvatureViolationRate,
+    DrivableAreaViolationRate,
+    ViolationCountsBySpeed,
+)
 from feax.planner import DiffusionPlanner
+from feax.scoring.pdm import PDMResult
 from feax.types import SceneBatch
+
+try:  # the context variable LightningCLI sets while it instantiates the model (private to Lightning)
+    from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
+except ImportError:  # pragma: no cover - a future Lightning without it
+    _given_hyperparameters = None
+
+# the metric classes moved to feax.metrics; importable from here as before
+__all__ = ["DisplacementError", "ILModule", "PlanningScore", "ViolationCountsBySpeed", "warmup_cosine"]
 
 
 class ILModule(pl.LightningModule):
@@ -88,9 +105,7 @@ class ILModule(pl.LightningModule):
     # ------------------------------------------------------------------------------ metrics
     @staticmethod
     def _make_metrics(prefix: str) -> MetricCollection:
-        """Evaluation metrics, each updated with (trajectories (B, H, 3) metres, batch)."""
-        from feax.metrics.violations import CurvatureViolationRate, DrivableAreaViolationRate
-
+        """Evaluation metrics, each updated with (trajectories (B, H, 3) metres, batch[, scores])."""
         metrics: dict[str, Any] = {
             "planning": PlanningScore(),
             "da_violation_rate": DrivableAreaViolationRate(),
@@ -156,15 +171,19 @@ class ILModule(pl.LightningModule):
         noise = planner.initial_noise(batch, G, self.eval_seed)
         return planner.sample(batch, G, noise=noise, eta=self.eval_eta, guidance=self.eval_guidance)
 
-    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None) -> Tensor:
+    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None) -> tuple[Tensor, PDMResult]:
+        """Plan, score sample 0 once, update the metrics; returns the (B, G, H, 3) plans and the
+        (B, 1) PDMResult of sample 0 (the callbacks reuse both)."""
         traj = self.plan(batch)
-        metrics.update(traj[:, 0], batch)
+        scores = metrics["planning"].score(traj[:, 0], batch)
+        # MetricCollection passes `scores` only to the metrics whose update takes it
+        metrics.update(traj[:, 0], batch, scores=scores)
         if guidance_cost is not None and len(guidance_cost):
             context = GuidanceContext(batch=batch, scene_index=torch.arange(batch.batch_size, device=traj.device))
             with torch.no_grad():
                 for name, op in zip(self._guidance_names, self.eval_planner.guidance):
                     guidance_cost[name].update(op.cost(traj[:, 0].float(), context).float())
-        return traj
+        return traj, scores
 
     def _log_guidance_cost(self, stage: str, costs: nn.ModuleDict) -> None:
         for name, metric in costs.items():
@@ -172,11 +191,11 @@ class ILModule(pl.LightningModule):
                 self.log(f"{stage}/guidance_cost/{name}", metric.compute(), sync_dist=False)
             metric.reset()
 
-    def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Tensor]:
-        traj = self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
+    def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
+        traj, scores = self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
         self.val_loss.update(self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size)
-        # callbacks (feax.evaluation.ResultsWriter, BEVImageLogger) reuse these plans
-        return {"trajectories": traj}
+        # callbacks (feax.evaluation.ResultsWriter, BEVImageLogger) reuse these plans and scores
+        return {"trajectories": traj, "scores": scores}
 
     def on_validation_epoch_end(self) -> None:
         self.log_dict(self.val_metrics.compute(), sync_dist=False)
@@ -185,8 +204,11 @@ class ILModule(pl.LightningModule):
         self.val_metrics.reset()
         self.val_loss.reset()
 
-    def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Tensor]:
-        return {"trajectories": self._eval_step(batch, self.test_metrics, self.test_guidance_cost)}
+    def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
+        """{"trajectories": (B, G, H, 3), "scores": PDMResult of sample 0}: `ResultsWriter`
+        writes these scores instead of scoring the plans a second time."""
+        traj, scores = self._eval_step(batch, self.test_metrics, self.test_guidance_cost)
+        return {"trajectories": traj, "scores": scores}
 
     def on_test_epoch_end(self) -> None:
         self.log_dict(self.test_metrics.compute(), sync_dist=False)
@@ -197,125 +219,8 @@ class ILModule(pl.LightningModule):
         return {"tokens": batch.tokens, "trajectories": self.plan(batch).cpu()}
 
 
-class PlanningScore(Metric):
-    """PDMS, subscores and failure causes of one plan per scene (NAVSIM v1).
-
-    Scores with the shared `feax.scoring.PDMScorer` and accumulates with the PDMS torchmetrics
-    of `feax.metrics.pdms` (sum states: exact under DDP). compute() returns {"pdms", "nc",
-    "dac", "ddc", "ttc", "ep", "comfort"} (means over scored scenes, in [0, 1]), "num_scenes",
-    "num_failed", "num_zero" (score-zero scenes), "zero_rate", and the shares of the score-zero
-    scenes by cause: "zero_drivable_area", "zero_collision", "zero_both", "zero_other".
-
-    Args:
-        scorer_dtype: "float64" (reference precision) or "float32".
-    """
-
-    higher_is_better = True
-    full_state_update = False
-
-    def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        from feax.metrics.pdms import PDMSFailureCauses, PDMSMetrics
-        from feax.scoring.pdm import PDMScorer
-
-        self.scorer = PDMScorer(dtype=scorer_dtype, nan_policy="fail")
-        self.scores = PDMSMetrics()
-        self.causes = PDMSFailureCauses()
-
-    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
-        """trajectories: (B, H, 3) one plan per scene, metres / radians."""
-        res = self.scorer.score(batch, trajectories[:, None].detach())
-        self.scores.update(res)
-        self.causes.update(res)
-
-    def compute(self) -> dict[str, Tensor]:
-        out = {k: v.float() for k, v in self.scores.compute().items()}
-        for k, v in self.causes.compute().items():
-            if k != "num_scored":
-                out[k if k in ("zero_rate", "num_zero") else f"zero_{k}"] = v.float()
-        return out
-
-    def reset(self) -> None:
-        super().reset()
-        self.scores.reset()
-        self.causes.reset()
-
-
-def _violations_by_speed_base():
-    from feax.metrics.violations import ViolationsBySpeed
-
-    return ViolationsBySpeed
-
-
-class ViolationCountsBySpeed(Metric):
-    """Curvature / drivable-area violation rates per t0 ego-speed bucket (0-2 and >= 2 m/s), as scalars.
-
-    Wraps `feax.metrics.violations.ViolationsBySpeed`; compute() returns e.g.
-    {"curvature_violation_rate_0-2mps", "curvature_violation_rate_ge2mps", "drivable_violation_rate_0-2mps",
-    ..., "plans_0-2mps", "plans_ge2mps"}.
-    """
-
-    higher_is_better = False
-    full_state_update = False
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.inner = _violations_by_speed_base()()
-
-    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
-        self.inner.update(trajectories, batch)
-
-    def compute(self) -> dict[str, Tensor]:
-        counts = self.inner.compute()
-        out: dict[str, Tensor] = {}
-        for i, name in enumerate(self.inner.bucket_names):
-            tag = name.replace(" m/s", "mps").replace(">=", "ge")
-            n = counts["plans"][i].clamp(min=1).float()
-            out[f"curvature_violation_rate_{tag}"] = counts["curvature"][i].float() / n
-            out[f"drivable_violation_rate_{tag}"] = counts["drivable"][i].float() / n
-            out[f"plans_{tag}"] = counts["plans"][i].float()
-        return out
-
-    def reset(self) -> None:
-        super().reset()
-        self.inner.reset()
-
-
-class DisplacementError(Metric):
-    """Average and final displacement error to the expert (m), and the mean heading error (rad).
-
-    compute() returns {"ade": ..., "fde": ..., "heading_error": ...}.
-    """
-
-    higher_is_better = False
-    full_state_update = False
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.add_state("ade_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("fde_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("heading_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-
-    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
-        """trajectories: (B, H, 3) metres / radians."""
-        gt = batch.expert_future.to(trajectories)
-        d = (trajectories[..., :2] - gt[..., :2]).norm(dim=-1)  # (B, H)
-        dh = torch.remainder(trajectories[..., 2] - gt[..., 2] + math.pi, 2 * math.pi) - math.pi
-        self.ade_sum += d.mean(-1).double().sum()
-        self.fde_sum += d[:, -1].double().sum()
-        self.heading_sum += dh.abs().mean(-1).double().sum()
-        self.count += d.shape[0]
-
-    def compute(self) -> dict[str, Tensor]:
-        n = self.count.clamp(min=1)
-        return {"ade": (self.ade_sum / n).float(), "fde": (self.fde_sum / n).float(), "heading_error": (self.heading_sum / n).float()}
-
-
 def _under_cli() -> bool:
-    try:
-        from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
-    except ImportError:  # pragma: no cover - a future Lightning without the context variable
+    if _given_hyperparameters is None:  # pragma: no cover - a future Lightning without the context variable
         return False
     return _given_hyperparameters.get() is not None
 
@@ -334,8 +239,6 @@ def _unique_names(names: Any) -> list[str]:
 
 def _loss_generator(batch: SceneBatch, seed: int) -> torch.Generator:
     """Generator for a reproducible validation loss (same t and noise every epoch for a batch)."""
-    import zlib
-
     g = torch.Generator(device=batch.device)
     g.manual_seed((zlib.crc32("|".join(batch.tokens).encode()) + seed) % (2**63))
     return g

@@ -54,15 +54,18 @@ def test_failure_causes_match_numpy():
     ok = ~d["failed"]
     zero = (d["pdms"] == 0) & ok
     assert abs(float(out["zero_rate"]) - zero.sum() / ok.sum()) < 1e-12
+    # drivable_area (DAC 0) and collision (NC 0) both include 'both', as the paper's Table 1
     want = {
-        "drivable_area": zero & (d["dac"] == 0) & (d["nc"] != 0),
-        "collision": zero & (d["nc"] == 0) & (d["dac"] != 0),
+        "drivable_area": zero & (d["dac"] == 0),
+        "collision": zero & (d["nc"] == 0),
         "both": zero & (d["nc"] == 0) & (d["dac"] == 0),
         "other": zero & (d["nc"] != 0) & (d["dac"] != 0),
     }
     for k, mask in want.items():
         assert abs(float(out[k]) - mask.sum() / zero.sum()) < 1e-12, k
-    assert abs(sum(float(out[k]) for k in want) - 1.0) < 1e-12
+    assert want["both"].sum() > 0  # the overlap is exercised
+    total = float(out["drivable_area"]) + float(out["collision"]) - float(out["both"]) + float(out["other"])
+    assert abs(total - 1.0) < 1e-12
 
 
 def test_update_from_a_pdm_result_and_merge_state():
@@ -86,7 +89,7 @@ def test_update_from_a_pdm_result_and_merge_state():
     causes.update(res)
     out = causes.compute()
     # proposal 3 (swerve off road) scores 0 by DAC in every scene
-    assert float(out["zero_rate"]) == 1.0 and float(out["drivable_area"]) + float(out["both"]) == 1.0
+    assert float(out["zero_rate"]) == 1.0 and float(out["drivable_area"]) == 1.0
 
 
 def test_bad_update_input():

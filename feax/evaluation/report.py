@@ -1,0 +1,481 @@
+"""Evaluation reports: per-scene rows, results.csv, the paper's summary tables, run comparison.
+
+What a run writes (``ResultsWriter``, or :func:`write_run` from Python):
+
+- ``results.csv``: one row per scene (:data:`COLUMNS`): subscores and PDMS from the NAVSIM v1
+  scorer, the plan's drivable-area and curvature violation flags (exact polygon test of the 8
+  planned footprints; the shared curvature estimator with its defaults), the t0 speed and its
+  bucket, and the failure cause of a score-zero scene.
+- ``summary.json`` / ``summary.md``: the main table (NC, DAC, TTC, C, EP, PDMS), violation
+  rates, violation counts by t0 speed bucket and the failure-cause distribution of score-zero
+  scenes (paper Tables 1-3), every number recomputable from ``results.csv``.
+- ``plans.npz``: the plans as a proposals file (``tokens`` (S,), ``trajectories`` (S, 1, 8, 3)),
+  which ``feax score``, ``feax feasibility`` and ``feax render`` read.
+- ``figures/``: BEV renders of the worst scenes and the plots (:mod:`feax.viz`).
+
+Aggregation follows NAVSIM v1 (`shared/specs/pdms.md` section 11): means over the scenes that
+scored (``valid``); failed scenes are counted and reported, never averaged in as 0.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from feax import viz
+from feax.geometry.curvature import curvature_profile
+from feax.metrics.functional import (
+    FAILURE_CAUSES,
+    SPEED_EDGES_MPS,
+    bucket_counts,
+    drivable_violation,
+    failure_cause,
+    failure_cause_counts,
+    failure_cause_shares,
+    rate,
+    speed_bucket_index,
+    speed_bucket_labels,
+    t0_speed,
+    valid_plans,
+)
+from feax.scoring.pdm import PDMScorer
+from feax.types import SceneBatch
+
+__all__ = [
+    "COLUMNS",
+    "DEFAULT_SPEED_EDGES",
+    "FAILURE_CAUSES",
+    "MAIN_TABLE",
+    "SUBSCORE_KEYS",
+    "compare_markdown",
+    "curvature_stats",
+    "drivable_violations",
+    "failure_cause",
+    "load_summary",
+    "read_results_csv",
+    "scene_rows",
+    "speed_bucket",
+    "speed_bucket_labels",
+    "summarise",
+    "summary_markdown",
+    "write_plans",
+    "write_results_csv",
+    "write_run",
+]
+
+SUBSCORE_KEYS = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
+MAIN_TABLE = (("NC", "nc"), ("DAC", "dac"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))
+COLUMNS = (
+    "token",
+    *SUBSCORE_KEYS,
+    "progress_m",
+    "valid",
+    "drivable_violation",
+    "curvature_violation",
+    "max_abs_curvature",
+    "t0_speed",
+    "speed_bucket",
+    "failure_cause",
+)
+DEFAULT_SPEED_EDGES = SPEED_EDGES_MPS  # m/s: the paper's 0-2 and >= 2 m/s buckets
+
+
+# --------------------------------------------------------------------------------------------
+# Per-scene quantities
+# --------------------------------------------------------------------------------------------
+def speed_bucket(speed: float, edges: Sequence[float] = DEFAULT_SPEED_EDGES) -> str:
+    """Label of the bucket holding `speed` (m/s); a speed on an edge belongs to the upper bucket."""
+    return speed_bucket_labels(edges)[int(speed_bucket_index(torch.tensor(float(speed)), edges))]
+
+
+def drivable_violations(batch: SceneBatch, trajectories: Tensor) -> Tensor:
+    """Footprint corner off the drivable area at any planned pose (exact polygon test).
+
+    A corner is on the drivable area when it is strictly inside one of the scene's ROADBLOCK,
+    INTERSECTION or CARPARK_AREA polygons (NAVSIM's definition).
+
+    Args:
+        batch: B scenes.
+        trajectories: (B, H, 3) rear-axle poses, metres / radians.
+
+    Returns:
+        (B,) bool.
+    """
+    return drivable_violation(trajectories.to(batch.polygons.device), batch)
+
+
+def curvature_stats(trajectories: Tensor) -> tuple[Tensor, Tensor]:
+    """Curvature violation and max |kappa| of plans, with the shared estimator's defaults.
+
+    Args:
+        trajectories: (B, H, 3) poses at 0.5 s steps, metres.
+
+    Returns:
+        (B,) bool violation, (B,) max |kappa| in 1/m.
+    """
+    prof = curvature_profile(trajectories[..., :2].float())
+    return prof.violation, prof.max_abs_kappa
+
+
+def scene_rows(
+    batch: SceneBatch,
+    trajectories: Tensor,
+    scores: Mapping[str, Tensor] | Any | None = None,
+    *,
+    scorer: Any | None = None,
+    speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES,
+) -> list[dict[str, Any]]:
+    """One result row per scene (keys :data:`COLUMNS`).
+
+    Args:
+        batch: B scenes.
+        trajectories: (B, H, 3) the evaluated plan per scene (or (B, G, H, 3): sample 0 is
+            evaluated), metres / radians.
+        scores: the scorer's subscores for these plans: a `feax.scoring.pdm.PDMResult` or a
+            mapping name -> (B,) or (B, G) tensor (nc, dac, ddc, ttc, ep, comfort, pdms and
+            optionally progress_m, failed). When None, the plans are scored here.
+        scorer: the scorer used when `scores` is None (default `PDMScorer(nan_policy="fail")`).
+        speed_edges: t0 speed bucket edges, m/s.
+
+    Returns:
+        B dicts; subscores are NaN and `valid` False where the scorer failed.
+    """
+    traj = trajectories[:, 0] if trajectories.ndim == 4 else trajectories
+    if traj.ndim != 3 or traj.shape[0] != len(batch) or traj.shape[-1] != 3:
+        raise ValueError(f"scene_rows: trajectories must be (B={len(batch)}, H, 3) or (B, G, H, 3), got {tuple(trajectories.shape)}")
+    traj = traj.detach()
+    if scores is None:
+        if scorer is None:
+            scorer = PDMScorer(nan_policy="fail")
+        scores = scorer.score(batch, traj[:, None])
+    table = _score_table(scores, len(batch))
+    finite = valid_plans(traj).cpu()
+    safe = torch.where(finite[:, None, None].to(traj.device), traj, torch.zeros_like(traj))
+    drv = drivable_violations(batch, safe).cpu()
+    curv, kmax = curvature_stats(safe)
+    curv, kmax = curv.cpu(), kmax.cpu()
+    speed = t0_speed(batch).detach().cpu()
+    labels, bucket = speed_bucket_labels(speed_edges), speed_bucket_index(speed, speed_edges)
+    rows = []
+    for b, token in enumerate(batch.tokens):
+        failed = bool(table["failed"][b]) or not bool(finite[b])
+        row: dict[str, Any] = {"token": token}
+        for k in (*SUBSCORE_KEYS, "progress_m"):
+            row[k] = float("nan") if failed else float(table[k][b])
+        row["valid"] = not failed
+        row["drivable_violation"] = bool(drv[b]) if not failed else False
+        row["curvature_violation"] = bool(curv[b]) if not failed else False
+        row["max_abs_curvature"] = float(kmax[b]) if not failed else float("nan")
+        row["t0_speed"] = float(speed[b])
+        row["speed_bucket"] = labels[int(bucket[b])]
+        row["failure_cause"] = "" if failed else failure_cause(row["nc"], row["dac"], row["pdms"])
+        rows.append(row)
+    return rows
+
+
+def _score_table(scores: Mapping[str, Tensor] | Any, B: int) -> dict[str, np.ndarray]:
+    """name -> (B,) numpy from a PDMResult or a mapping of (B,) / (B, G) tensors (sample 0)."""
+    get = (lambda k: scores.get(k)) if isinstance(scores, Mapping) else (lambda k: getattr(scores, k, None))
+    out: dict[str, np.ndarray] = {}
+    for k in (*SUBSCORE_KEYS, "progress_m", "failed"):
+        v = get(k)
+        if v is None:
+            if k in ("progress_m",):
+                out[k] = np.full(B, np.nan)
+                continue
+            if k == "failed":
+                out[k] = np.zeros(B, bool)
+                continue
+            raise KeyError(f"scores lack {k!r} (need {', '.join(SUBSCORE_KEYS)})")
+        a = torch.as_tensor(v).detach().cpu()
+        a = a[:, 0] if a.ndim == 2 else a
+        if a.shape != (B,):
+            raise ValueError(f"scores[{k!r}] must be (B,) or (B, G) with B={B}, got {tuple(torch.as_tensor(v).shape)}")
+        out[k] = a.numpy().astype(bool if k == "failed" else np.float64)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+# --------------------------------------------------------------------------------------------
+def write_results_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> Path:
+    """Write result rows (keys :data:`COLUMNS`; extra keys are appended as columns)."""
+    rows = list(rows)
+    extra = sorted({k for r in rows for k in r} - set(COLUMNS))
+    cols = list(COLUMNS) + extra
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: _cell(r.get(c, "")) for c in cols})
+    os.replace(tmp, p)
+    return p
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    return v
+
+
+def read_results_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """Read a results CSV back into rows with typed values (floats, bools, strings)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"results file not found: {p}")
+    with open(p, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("token", "pdms", "nc", "dac", "valid") if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(f"{p}: not a feax results CSV (missing columns {missing})")
+        rows = []
+        for line, raw in enumerate(reader, start=2):
+            row: dict[str, Any] = {}
+            for k, v in raw.items():
+                try:
+                    if k in ("token", "speed_bucket", "failure_cause"):
+                        row[k] = v
+                    elif k in ("valid", "drivable_violation", "curvature_violation"):
+                        row[k] = bool(int(v))
+                    else:
+                        row[k] = float(v) if v != "" else float("nan")
+                except ValueError as exc:
+                    raise ValueError(f"{p}, line {line}, column {k!r}: cannot read {v!r}") from exc
+            rows.append(row)
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# Summary
+# --------------------------------------------------------------------------------------------
+def summarise(rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, name: str = "") -> dict[str, Any]:
+    """The run's summary from its per-scene rows (every number recomputable from the CSV).
+
+    Scores are fractions in [0, 1] (the Markdown shows percentages). Rates and bucket counts are
+    over valid scenes. Failure-cause percentages are of the score-zero scenes and, as in the
+    paper's Table 1, 'drivable_area' and 'collision' include 'both' (so they may sum past 100).
+    Every figure is the `feax.metrics.functional` definition the logged test metrics use.
+
+    Returns:
+        {"name", "num_scenes", "num_valid", "num_failed", "scores": {nc, dac, ddc, ttc, ep,
+        comfort, pdms}, "violations": {dac_zero_rate (the paper's DA violation rate, 100 - DAC),
+        dac_zero_count, drivable_area_rate (plan footprint off the drivable area), curvature_rate,
+        drivable_area_count, curvature_count}, "speed_buckets": [{bucket, scenes, curvature_violations,
+        drivable_violations}], "failure_causes": {"score_zero": n, <cause>: {count, percent}}}.
+    """
+    valid = [r for r in rows if r.get("valid", True)]
+    n = len(valid)
+
+    def mean(key: str) -> float:
+        vals = [float(r[key]) for r in valid if not math.isnan(float(r[key]))]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    def column(key: str, dtype: torch.dtype = torch.float64) -> Tensor:
+        return torch.tensor([float(r[key]) for r in valid], dtype=dtype)
+
+    scores = {k: mean(k) for k in SUBSCORE_KEYS}
+    drv, curv = column("drivable_violation").bool(), column("curvature_violation").bool()
+    n_drv, n_curv = int(drv.sum()), int(curv.sum())
+    n_dac0 = int((column("dac") == 0.0).sum())
+    labels = speed_bucket_labels(speed_edges)
+    bucket = speed_bucket_index(column("t0_speed", torch.float32), speed_edges)
+    per_bucket = {
+        "scenes": bucket_counts(bucket, torch.ones(n, dtype=torch.bool), len(labels)),
+        "curvature_violations": bucket_counts(bucket, curv, len(labels)),
+        "drivable_violations": bucket_counts(bucket, drv, len(labels)),
+    }
+    buckets = [{"bucket": lab, **{k: int(v[i]) for k, v in per_bucket.items()}} for i, lab in enumerate(labels)]
+    counts = failure_cause_counts(column("nc"), column("dac"), column("pdms"))
+    shares = failure_cause_shares(counts)
+    failure: dict[str, Any] = {"score_zero": int(counts["num_zero"])}
+    for k in FAILURE_CAUSES:
+        failure[k] = {"count": int(counts[k]), "percent": 100.0 * float(shares[k])}
+    return {
+        "name": name,
+        "num_scenes": len(rows),
+        "num_valid": n,
+        "num_failed": len(rows) - n,
+        "scores": scores,
+        "violations": {
+            "dac_zero_rate": float(rate(torch.tensor(n_dac0), torch.tensor(n))),
+            "dac_zero_count": n_dac0,
+            "drivable_area_rate": float(rate(torch.tensor(n_drv), torch.tensor(n))),
+            "curvature_rate": float(rate(torch.tensor(n_curv), torch.tensor(n))),
+            "drivable_area_count": n_drv,
+            "curvature_count": n_curv,
+        },
+        "speed_buckets": buckets,
+        "failure_causes": failure,
+    }
+
+
+def _pct(v: float, digits: int = 2) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100.0 * v:.{digits}f}"
+
+
+def summary_markdown(summary: Mapping[str, Any]) -> str:
+    """The summary as Markdown: main table, violations, speed buckets, failure causes."""
+    s, v = summary["scores"], summary["violations"]
+    title = f"# Evaluation: {summary['name']}" if summary.get("name") else "# Evaluation"
+    lines = [
+        title,
+        "",
+        f"{summary['num_scenes']} scenes, {summary['num_valid']} scored"
+        + (f", **{summary['num_failed']} failed** (excluded from the means)" if summary["num_failed"] else "")
+        + ". Scores and rates in %.",
+        "",
+        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | curv. viol. |",
+        "|" + "---|" * (len(MAIN_TABLE) + 2),
+        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE) + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
+        "",
+        f"DA viol.: {v['drivable_area_count']} scene(s) whose plan puts a footprint corner off the drivable area at some "
+        f"planned pose (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the adaptive "
+        f"bound at some plan point. DAC 0 after simulation: {v['dac_zero_count']} scene(s) (the paper's DA column equals "
+        "100 - DAC).",
+        "",
+        "## Violations by t0 speed",
+        "",
+        "| t0 speed | scenes | curvature violations | drivable-area violations |",
+        "|---|---|---|---|",
+    ]
+    for b in summary["speed_buckets"]:
+        lines.append(f"| {b['bucket']} | {b['scenes']} | {b['curvature_violations']} | {b['drivable_violations']} |")
+    f = summary["failure_causes"]
+    lines += [
+        "",
+        "## Failure causes of score-zero scenes",
+        "",
+        f"{f['score_zero']} scenes scored PDMS 0. Percentages of those; drivable area and collision include 'both'.",
+        "",
+        "| cause | scenes | % |",
+        "|---|---|---|",
+        f"| drivable-area non-compliance (DAC 0) | {f['drivable_area']['count']} | {_pct1(f['drivable_area']['percent'])} |",
+        f"| at-fault collision (NC 0) | {f['collision']['count']} | {_pct1(f['collision']['percent'])} |",
+        f"| both | {f['both']['count']} | {_pct1(f['both']['percent'])} |",
+        f"| other (NC, DAC > 0) | {f['other']['count']} | {_pct1(f['other']['percent'])} |",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _pct1(p: float) -> str:
+    return "n/a" if math.isnan(p) else f"{p:.2f}"
+
+
+def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> str:
+    """Several runs side by side (the ablation table): one row per run.
+
+    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (plan off the drivable area), curv. viol. (all
+    %), curvature violations per speed bucket (counts), scored scenes.
+    """
+    if not summaries:
+        raise ValueError("compare: no runs")
+    names = list(names) if names is not None else [s.get("name") or f"run {i}" for i, s in enumerate(summaries)]
+    if len(names) != len(summaries):
+        raise ValueError(f"compare: {len(names)} names for {len(summaries)} runs")
+    buckets = [b["bucket"] for b in summaries[0]["speed_buckets"]]
+    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, s in zip(names, summaries):
+        by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
+        viol = s["violations"]
+        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(viol["drivable_area_rate"]), _pct(viol["curvature_rate"])]
+        cells += [str(by.get(b, "n/a")) for b in buckets]
+        cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def load_summary(run: str | os.PathLike) -> dict[str, Any]:
+    """A run's summary: RUN/summary.json, a summary JSON file, or recomputed from a results CSV."""
+    p = Path(run)
+    if p.is_dir():
+        if (p / "summary.json").is_file():
+            p = p / "summary.json"
+        elif (p / "results.csv").is_file():
+            p = p / "results.csv"
+        else:
+            raise FileNotFoundError(f"run folder {p} holds neither summary.json nor results.csv")
+    if not p.is_file():
+        raise FileNotFoundError(f"run not found: {p}")
+    if p.suffix == ".csv":
+        return summarise(read_results_csv(p), name=p.parent.name)
+    try:
+        s = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc})") from exc
+    for key in ("scores", "violations", "speed_buckets", "num_valid"):
+        if key not in s:
+            raise ValueError(f"{p}: not a feax summary (missing key {key!r})")
+    if not s.get("name"):
+        s["name"] = p.parent.name
+    return s
+
+
+# --------------------------------------------------------------------------------------------
+# Writing a run
+# --------------------------------------------------------------------------------------------
+def write_plans(path: str | os.PathLike, tokens: Sequence[str], plans: np.ndarray) -> Path:
+    """Plans as a proposals file: tokens (S,), trajectories (S, 1, H, 3) float32."""
+    plans = np.asarray(plans, np.float32)
+    if plans.ndim == 3:
+        plans = plans[:, None]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp.npz")
+    np.savez_compressed(tmp, tokens=np.asarray(list(tokens), dtype=np.str_), trajectories=plans)
+    os.replace(tmp, p)
+    return p
+
+
+def write_run(
+    out_dir: str | os.PathLike,
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    plans: np.ndarray | None = None,
+    name: str = "",
+    speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES,
+    plots: bool = True,
+) -> dict[str, Any]:
+    """Write results.csv, summary.json, summary.md (and plans.npz, figures/*.png) into `out_dir`.
+
+    Args:
+        rows: per-scene rows (:func:`scene_rows`).
+        plans: optional (S, H, 3) plans in row order (for plans.npz and the curvature plot).
+        name: run name shown in the summary.
+        plots: draw the curvature-vs-speed, speed-bucket and subscore plots.
+
+    Returns:
+        the summary dict.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_results_csv(out / "results.csv", rows)
+    summary = summarise(rows, speed_edges, name=name)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    (out / "summary.md").write_text(summary_markdown(summary))
+    if plans is not None:
+        write_plans(out / "plans.npz", [r["token"] for r in rows], plans)
+    if plots:
+        fig = out / "figures"
+        label = name or "run"
+        viz.save_png(fig / "subscores.png", viz.plot_subscores({label: summary["scores"]}))
+        viz.save_png(fig / "speed_buckets.png", viz.plot_speed_buckets({label: {b["bucket"]: b["curvature_violations"] for b in summary["speed_buckets"]}}))
+        if plans is not None and len(plans):
+            prof = curvature_profile(torch.as_tensor(np.asarray(plans, np.float32)[..., :2]))
+            ok = np.array([bool(r.get("valid", True)) for r in rows])
+            v, k = prof.speed[:, 1:-1].numpy()[ok], prof.kappa[:, 1:-1].numpy()[ok]
+            viz.save_png(fig / "curvature_vs_speed.png", viz.plot_curvature_vs_speed(v.ravel(), k.ravel()))
+    return summary
