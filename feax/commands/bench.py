@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 import argparse
+import json
+import platform
+import time
+from pathlib import Path
 
 HELP = "latency breakdown of a planner: encoder, denoiser steps, SDF, guidance, scorer (JSON + Markdown)"
 DESCRIPTION = """\
@@ -41,12 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
+    import torch  # startup
 
-    import torch
-
-    from feax.cli import FeaxError
+    from feax.errors import FeaxError  # startup
 
     if args.repeats < 1 or args.warmup < 0 or any(b < 1 for b in args.batch_sizes):
         raise FeaxError("--repeats must be >= 1, --warmup >= 0 and every batch size >= 1")
@@ -65,9 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _timer(device):
-    import time
-
-    import torch
+    import torch  # startup
 
     def sync():
         if device.type == "cuda":
@@ -91,16 +90,15 @@ def _timer(device):
 
 def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, device_name) -> dict:
     """Time the planner's parts at each batch size; see the command's description."""
-    import platform
+    import torch  # startup
 
-    import torch
-
-    from feax import evaluation as ev
-    from feax.cli import FeaxError
-    from feax.data.raster import drivable_sdf_batch
-    from feax.data.scene import collate_scenes, load_scenes
-    from feax.guidance.base import GuidanceContext
-    from feax.scoring.pdm import PDMScorer
+    from feax import evaluation as ev  # startup
+    from feax.data.batch import collate_scenes  # startup
+    from feax.geometry.sdf import drivable_sdf_batch  # startup
+    from feax.data.scene import load_scenes  # startup
+    from feax.errors import FeaxError  # startup
+    from feax.guidance.base import GuidanceContext  # startup
+    from feax.scoring.pdm import PDMScorer  # startup
 
     device = torch.device(device_name)
     model, dm = ev.load_model(configs, ckpt)

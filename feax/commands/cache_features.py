@@ -8,7 +8,7 @@ HELP = "cache a local Hugging Face VLM's hidden states per scene (front image + 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from feax.data.vlm import DEFAULT_PROMPT
+    from feax.data.vlm import DEFAULT_PROMPT  # startup
 
     parser.add_argument("scenes", nargs="+", type=Path, help="scene files / folders (converted with `feax convert navsim`, which keeps camera_paths)")
     parser.add_argument("--model", required=True, type=Path, help="local model folder (config, weights, processor); nothing is downloaded")
@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from feax.data.vlm import cache_features
+    from feax.data.vlm import cache_features  # startup
 
     res = cache_features(
         args.scenes, args.model, args.out, sensor_root=args.sensor_root, layer=args.layer, prompt_template=args.prompt,

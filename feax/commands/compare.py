@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 HELP = "put several evaluation runs side by side in one Markdown table"
 DESCRIPTION = """\
@@ -24,10 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from feax import evaluation as ev
-    from feax.cli import FeaxError
+    from feax import evaluation as ev  # startup
+    from feax.errors import FeaxError  # startup
 
     if args.names is not None and len(args.names) != len(args.runs):
         raise FeaxError(f"--names: {len(args.names)} names for {len(args.runs)} runs")
@@ -46,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         p.write_text(table)
         print(f"wrote {p}")
     if args.plots:
-        from feax import viz
+        from feax import viz  # startup
 
         folder = Path(args.plots)
         subs = {n: s["scores"] for n, s in zip(names, summaries)}

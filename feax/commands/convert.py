@@ -50,10 +50,10 @@ def _print_summary(result: dict, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from feax.data.convert_common import run_conversion
+    from feax.data.converters.common import run_conversion  # startup
 
     if args.source == "commonroad":
-        from feax.data.commonroad import convert_commonroad_file
+        from feax.data.converters.commonroad import convert_commonroad_file  # startup
 
         files = []
         for p in args.inputs:
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             unit_name=lambda p: Path(p).stem, stride=args.stride, radius_m=args.radius, max_scenes=args.max_scenes_per_file,
         )
     else:
-        from feax.data.navsim import convert_navsim
+        from feax.data.converters.navsim import convert_navsim  # startup
 
         result = convert_navsim(
             logs=args.logs, maps_root=args.maps_root, out_dir=args.out, scene_filter=args.scene_filter, map_version=args.map_version,

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import argparse
 import csv
-from feax.io import atomic_open
 from pathlib import Path
+
+from feax.io import atomic_open
 
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
 COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m")
@@ -25,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def read_proposals(path: Path):
     """(tokens list[str], trajectories (S, K, 8, 3) float32) of a proposals file; finite poses only."""
-    from feax.data.scene import read_proposals as read
+    from feax.data.proposals import read_proposals as read  # startup
 
     tokens, traj = read(path, finite=True)
     return tokens, traj.astype("float32")
@@ -33,15 +34,15 @@ def read_proposals(path: Path):
 
 def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
     """Report rows for scenes[i] with proposals trajectories[i] ((S, K, H, 3) array)."""
-    import numpy as np
-    import torch
+    import numpy as np  # startup
+    import torch  # startup
 
-    from feax.data.raster import SDF_WINDOW, drivable_sdf_batch
-    from feax.data.scene import collate_scenes
-    from feax.geometry.boxes import ego_footprint
-    from feax.geometry.curvature import curvature_profile
-    from feax.geometry.sdf import sample_grid_per_item
-    from feax.metrics.violations import drivable_violation
+    from feax.data.batch import collate_scenes  # startup
+    from feax.geometry.sdf import SDF_WINDOW, drivable_sdf_batch  # startup
+    from feax.geometry.boxes import ego_footprint  # startup
+    from feax.geometry.curvature import curvature_profile  # startup
+    from feax.geometry.sdf import sample_grid_per_item  # startup
+    from feax.metrics.violations import drivable_violation  # startup
 
     rows = []
     for start in range(0, len(scenes), batch_size):
@@ -71,8 +72,8 @@ def write_csv(path: Path, rows: list[tuple]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from feax.cli import FeaxError
-    from feax.data.scene import iter_scenes
+    from feax.data.scene import iter_scenes  # startup
+    from feax.errors import FeaxError  # startup
 
     if args.batch_size < 1:
         raise FeaxError(f"--batch-size must be >= 1, got {args.batch_size}")

@@ -2,12 +2,17 @@
 from __future__ import annotations
 
 import argparse
+import time
+from pathlib import Path
 
 HELP = "generate the synthetic driving benchmark (train / val / test / test-hard shards)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from feax.data.synthetic.generate import DEFAULT_REFERENCE_SPLITS, DEFAULT_SIZES
+    from feax.data.synthetic.generate import (  # startup
+        DEFAULT_REFERENCE_SPLITS,
+        DEFAULT_SIZES,
+    )
 
     parser.add_argument("--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)")
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
@@ -28,12 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-    from pathlib import Path
-
-    from feax.data.datamodule import default_data_root
-    from feax.data.synthetic.generate import generate_dataset, rejection_summary
-    from feax.data.synthetic.manifest import SPLITS, DatasetIntegrityError
+    from feax.data.datamodule import default_data_root  # startup
+    from feax.data.synthetic.generate import (  # startup
+        generate_dataset,
+        rejection_summary,
+    )
+    from feax.data.synthetic.manifest import SPLITS, DatasetIntegrityError  # startup
 
     out = Path(args.out).expanduser() if args.out else default_data_root()
     sizes = {"train": args.train, "val": args.val, "test": args.test, "test-hard": args.test_hard}
@@ -64,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"rejected drafts: {rej['rejected']} of {rej['drafts']} ({rej['rate_percent']:.1f} %): "
           + (", ".join(f"{k} {v}" for k, v in sorted(rej["reasons"].items())) or "none"))
     if args.report:
-        from feax.data.scene import read_scenes
-        from feax.data.synthetic.report import build_report, format_report
+        from feax.data.scene import read_scenes  # startup
+        from feax.data.synthetic.report import build_report, format_report  # startup
 
         for split in [s.strip() for s in args.report_splits.split(",") if s.strip()]:
             if split not in man.shards or not man.shards[split]:

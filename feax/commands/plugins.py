@@ -19,7 +19,7 @@ def _first_line(obj: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from feax.registry import _loaded, get_registry, registries
+    from feax.registry import _loaded, get_registry, registries  # startup
 
     if args.action in (None, "list"):
         kinds = [get_registry(args.kind)] if getattr(args, "kind", None) else list(registries().values())

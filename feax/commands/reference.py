@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
+from concurrent.futures import ProcessPoolExecutor
 
 HELP = "compute the PDM-Closed reference_trajectory of scene files in place (parallel)"
 DESCRIPTION = (
@@ -22,13 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def process_file(path: str, overwrite: bool = False) -> tuple[str, int]:
     """Fill the references of one file; returns (path, number of scenes computed)."""
-    import torch
+    import torch  # startup
 
-    from feax.data.scene import read_scenes, write_scene, write_shard
-    from feax.scoring.pdm_closed import pdm_closed_trajectory
+    from feax.data.scene import read_scenes, write_scene, write_shard  # startup
+    from feax.scoring.pdm_closed import pdm_closed_trajectory  # startup
 
     torch.set_num_threads(1)
-    import numpy as np
+    import numpy as np  # startup
 
     with np.load(path, allow_pickle=False) as z:
         shard = "num_vertices" in z.files
@@ -47,11 +47,9 @@ def process_file(path: str, overwrite: bool = False) -> tuple[str, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from concurrent.futures import ProcessPoolExecutor
+    from tqdm import tqdm  # startup
 
-    from tqdm import tqdm
-
-    from feax.data.scene import scene_files
+    from feax.data.scene import scene_files  # startup
 
     files = [str(f) for f in scene_files(args.paths)]
     if not files:

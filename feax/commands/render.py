@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 HELP = "BEV pictures of chosen or worst scenes with their plans (and the evaluation plots)"
 DESCRIPTION = """\
@@ -42,15 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    import numpy as np  # startup
+    import torch  # startup
 
-    import numpy as np
-    import torch
-
-    from feax import evaluation as ev
-    from feax import viz
-    from feax.cli import FeaxError
-    from feax.data.scene import collate_scenes, load_scenes
+    from feax import evaluation as ev  # startup
+    from feax import viz  # startup
+    from feax.data.batch import collate_scenes  # startup
+    from feax.data.scene import load_scenes  # startup
+    from feax.errors import FeaxError  # startup
 
     if args.worst < 1 and not args.tokens:
         raise FeaxError("--worst must be >= 1 (or give --tokens)")
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     if len(images) > 1:
         print(f"wrote {viz.save_png(out_dir / 'overview.png', viz.tile(images, args.columns))}")
     if args.plots and plans:
-        from feax.geometry.curvature import curvature_profile
+        from feax.geometry.curvature import curvature_profile  # startup
 
         arr = np.stack(list(plans.values())).astype(np.float32)
         prof = curvature_profile(torch.as_tensor(arr[..., :2]))
@@ -137,10 +137,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _read_proposals(path: str, proposal: int) -> "dict[str, object]":
-    import numpy as np
+    import numpy as np  # startup
 
-    from feax.cli import FeaxError
-    from feax.data.scene import read_proposals
+    from feax.data.proposals import read_proposals  # startup
+    from feax.errors import FeaxError  # startup
 
     tokens, traj = read_proposals(path)
     if not 0 <= proposal < traj.shape[1]:

@@ -31,18 +31,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_proposals(path: str | Path):
     """Read and check a proposals file: (tokens list, (S, K, 8, 3) float array). Errors name the file."""
-    from feax.data.scene import read_proposals
+    from feax.data.proposals import read_proposals  # startup
 
     return read_proposals(path)
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-    from tqdm import tqdm
+    import numpy as np  # startup
+    import torch  # startup
+    from tqdm import tqdm  # startup
 
-    from feax.data.scene import collate_scenes, load_scenes
-    from feax.scoring import PDMScorer
+    from feax.data.batch import collate_scenes  # startup
+    from feax.data.scene import load_scenes  # startup
+    from feax.scoring import PDMScorer  # startup
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -11,7 +11,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from feax.data.scene import SceneFormatError, read_scenes, scene_files
+    from feax.data.scene import SceneFormatError, read_scenes, scene_files  # startup
 
     failed = 0
     files = []
