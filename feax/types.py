@@ -1,11 +1,14 @@
 """Shared dataclasses, shape conventions and vehicle constants.
 
-Shape letters used across feax:
-    B  batch (scenes)          G  samples / proposals per scene (GRPO group, K in the paper)
+Shape letters used across feax (each means one thing everywhere):
+    B  batch (scenes)          G  trajectories per scene: samples, proposals, the GRPO group
+                                  (the scorer simulates 1 + G: the PDM-Closed reference first)
     H  planned poses (8)       D  pose dims (3: x, y, heading)
+    K  denoising steps         N  agents (objects of a scene), never rows or tokens
     P  map polygons            V  vertices per polygon (padded)
-    N  agents                  T  agent time steps (51 at 10 Hz, 0..5 s)
+    T  time steps (agents: 51 at 10 Hz, 0..5 s; simulated states: 41, 0..4 s)
     L  centerline vertices     S  scene tokens (encoder output)
+    C  channels / widths       M  flattened rows of a local computation (named where used)
 
 All geometry is in the t0 ego rear-axle frame: metres, radians, seconds.
 """

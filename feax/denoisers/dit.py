@@ -32,17 +32,20 @@ class DiTBlock(nn.Module):
             self.cross_attn = Attention(width, heads)
         self.norm2 = make_norm(norm, width)
         self.mlp = FeedForward(width, mlp_ratio, mlp)
-        # shift, scale, gate for each sub-layer
+        # shift, scale, gate for each sub-layer: DiT's six (msa, mlp) plus three for the
+        # cross-attention; chunk order (and so the checkpoint's `ada` weights) as before
         self.num_chunks = 9 if cross else 6
         self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, self.num_chunks * width))
 
     def forward(self, x: Tensor, c: Tensor, memory: Tensor, mask: Tensor) -> Tensor:
-        """x (B, N, W), c (B, W), memory (B, S, W), mask (B, S) -> (B, N, W)."""
+        """x (B, H, W) pose tokens, c (B, W), memory (B, S, W) scene tokens, mask (B, S) -> (B, H, W)."""
         mods = self.ada(c).chunk(self.num_chunks, -1)  # each (B, W)
-        x = x + mods[2][:, None] * self.attn(modulate(self.norm1(x), mods[0], mods[1]))
+        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = mods[:6]
+        x = x + gate_msa[:, None] * self.attn(modulate(self.norm1(x), shift_msa, scale_msa))
         if self.cross:
-            x = x + mods[8][:, None] * self.cross_attn(modulate(self.norm_x(x), mods[6], mods[7]), memory, mask)
-        x = x + mods[5][:, None] * self.mlp(modulate(self.norm2(x), mods[3], mods[4]))
+            shift_cross, scale_cross, gate_cross = mods[6:]
+            x = x + gate_cross[:, None] * self.cross_attn(modulate(self.norm_x(x), shift_cross, scale_cross), memory, mask)
+        x = x + gate_mlp[:, None] * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
         return x
 
 

@@ -106,5 +106,5 @@ class Attention(nn.Module):
 
 
 def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
-    """adaLN: x (B, N, W) * (1 + scale) + shift, with shift / scale (B, W)."""
+    """adaLN: x (B, H, W) * (1 + scale) + shift, with shift / scale (B, W)."""
     return x * (1 + scale[:, None]) + shift[:, None]

@@ -230,7 +230,7 @@ def test_read_proposals_checks_the_format(tmp_path):
     toks, traj = read_proposals(tmp_path / "good.npz")
     assert toks == ["a", "b"] and traj.shape == (2, 3, 8, 3)
     cases = {
-        "shape": ({**good, "trajectories": np.zeros((2, 3, 6, 3), np.float32)}, r"must be \(S=2, K, 8, 3\)"),
+        "shape": ({**good, "trajectories": np.zeros((2, 3, 6, 3), np.float32)}, r"must be \(S=2, G, 8, 3\)"),
         "dup": ({**good, "tokens": np.array(["a", "a"])}, "token 'a' appears twice"),
         "missing": ({"tokens": good["tokens"]}, "missing key 'trajectories'"),
         "ints": ({**good, "trajectories": np.zeros((2, 3, 8, 3), np.int64)}, "floating point"),

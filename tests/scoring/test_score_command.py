@@ -54,7 +54,7 @@ def test_unknown_token_is_named(tmp_path, capsys):
 def test_wrong_shape_is_reported(tmp_path, capsys):
     d, props = _setup(tmp_path, traj=np.zeros((2, 3, 6, 3), np.float32))
     assert _run(d, props, tmp_path / "s.csv") == 1
-    assert "(S=2, K, 8, 3)" in capsys.readouterr().err
+    assert "(S=2, G, 8, 3)" in capsys.readouterr().err
 
 
 def test_nan_is_reported_or_scored_zero(tmp_path, capsys):
