@@ -41,7 +41,7 @@ def wrap_angle(angle: Tensor) -> Tensor:
     """Wrap to [-pi, pi) (the scene format's range).
 
     Example:
-        >>> wrap_angle(torch.tensor([math.pi, 3 * math.pi / 2])).tolist() == [-math.pi, -math.pi / 2]
+        >>> wrap_angle(torch.tensor([math.pi, 3 * math.pi / 2], dtype=torch.float64)).tolist() == [-math.pi, -math.pi / 2]
         True
     """
     return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
