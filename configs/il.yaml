@@ -1,68 +1,47 @@
-# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 20 minutes):
-# trajectory-centric x0 prediction + adaptive curvature regularisation (lambda 0.01) in
+# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 12 minutes from an
+# empty data cache, generation included): trajectory-centric x0 prediction + adaptive curvature
+# regularisation (weight 0.003, masked below 1 m/s and capped; see planner/feaxdrive_il.yaml) in
 # training, drivable-area guidance on the last 3 of 5 DDIM steps at evaluation.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
-# Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs).
-# Paper-size GPU variants: configs/paper/.
+# Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);
+# this file itself is the last row (+ drivable-area guidance). Paper-size GPU variants: configs/paper/.
+# Only what differs from the defaults of Lightning's Trainer and of each class is written here.
 seed_everything: 0
 trainer:
-  accelerator: auto
-  devices: 1
-  max_epochs: 12
-  gradient_clip_val: 1.0
-  check_val_every_n_epoch: 3
-  log_every_n_steps: 25
-  num_sanity_val_steps: 0
+  devices: 1                    # one process even where more devices are visible (configs/paper/ uses DDP)
+  max_epochs: 12                # CPU budget
+  gradient_clip_val: 1.0        # the paper's clip
+  check_val_every_n_epoch: 3    # validation samples every plan (with guidance): costly on a CPU
+  log_every_n_steps: 25         # 250 steps per epoch (8,000 train scenes / batch 32): 10 points per epoch
+  num_sanity_val_steps: 0       # no validation pass before training (it would sample with guidance: slow on a CPU)
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
+    class_path: lightning.pytorch.loggers.CSVLogger   # no TensorBoard dependency
     init_args:
       save_dir: runs
       name: il
   callbacks:
-    # best by validation PDMS, plus last.ckpt for resuming
+    # best by validation PDMS, plus last.ckpt for resuming (and for the GRPO stage)
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         monitor: val/pdms
         mode: max
         save_last: true
-        save_top_k: 1
         filename: "best-epoch{epoch:03d}-pdms{val/pdms:.4f}"
-        auto_insert_metric_name: false
+        auto_insert_metric_name: false   # "val/pdms=" would put a "/" in the file name
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step
     # feax test: per-scene CSV, summary tables (Markdown + JSON), worst-scene BEV renders, plots
     - class_path: feax.evaluation.ResultsWriter
-      init_args:
-        num_worst: 8
     # validation: a few BEV pictures of the plans to the logger
     - class_path: feax.evaluation.BEVImageLogger
-      init_args:
-        num_scenes: 4
 model:
   class_path: feax.modules.ILModule
   init_args:
-    lr: 3.0e-4
-    weight_decay: 1.0e-4
-    betas: [0.9, 0.95]
+    lr: 3.0e-4                  # paper 1e-4 at batch 128 for 100 epochs (configs/paper/il.yaml); higher for 12 CPU epochs
     warmup_steps: 200
-    min_lr_ratio: 0.05
-    ema_decay: null
-    eval_num_samples: 1
-    eval_seed: 0
-    eval_guidance: true
-    planner: planner/feaxdrive_il.yaml   # shared with the other stage
-data:
-  class_path: feax.data.datamodule.SceneDataModule
-  init_args:
-    generate: true          # generates the synthetic benchmark on first use
-    batch_size: 32
-    eval_batch_size: 64
-    num_workers: 0
-    bev:                    # 64 x 64 at 1 m: 47 m ahead, 16 m behind, 31.5 m each side
-      x_min: -16.0
-      x_max: 47.0
-      y_min: -31.5
-      y_max: 31.5
-      resolution_m: 1.0
+    min_lr_ratio: 0.05          # cosine decays to 5 % of lr (configs/paper/il.yaml: to 0)
+    planner: planner/feaxdrive_il.yaml   # shared with the GRPO stage
+# the data: the synthetic benchmark's datamodule, shared with the GRPO configs
+config: data/synthetic.yaml

@@ -2,8 +2,7 @@
 # Use on top of the main recipe: feax fit --config configs/il.yaml --config configs/ablation/eps.yaml
 trainer:
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
-    init_args: {save_dir: runs, name: ablation-eps}
+    init_args: {name: ablation-eps}   # runs/ablation-eps/version_N
 model:
   init_args:
     eval_guidance: false

@@ -2,8 +2,7 @@
 # feax fit --config configs/il.yaml --config configs/ablation/x0_curvature.yaml
 trainer:
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
-    init_args: {save_dir: runs, name: ablation-x0-curvature}
+    init_args: {name: ablation-x0-curvature}   # runs/ablation-x0-curvature/version_N
 model:
   init_args:
     eval_guidance: false

@@ -4,8 +4,7 @@
 # feax fit --config configs/il.yaml --config configs/ablation/x0_curvature_paper.yaml
 trainer:
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
-    init_args: {save_dir: runs, name: ablation-x0-curvature-paper}
+    init_args: {name: ablation-x0-curvature-paper}   # runs/ablation-x0-curvature-paper/version_N
 model:
   init_args:
     eval_guidance: false
@@ -13,5 +12,7 @@ model:
       init_args:
         guidance: []
         regularisers:
+          # the regulariser's defaults are the paper's form, but a list item of the same class merges
+          # into il.yaml's (jsonargparse), so the values il.yaml changes are set back explicitly
           - class_path: AdaptiveCurvatureRegulariser
             init_args: {weight: 0.01, min_speed_mps: 0.0, max_excess: null}

@@ -11,10 +11,7 @@
 # --data.init_args.features_dir <feax cache-features --out folder>.
 trainer:
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
-    init_args:
-      save_dir: runs
-      name: navsim_il
+    init_args: {name: navsim_il}
 model:
   init_args:
     planner:
@@ -25,9 +22,5 @@ data:
     root: data/navsim-scenes
     generate: false          # real data: never generate the synthetic benchmark here
     verify_checksums: false  # converted folders have no manifest
-    bev:                     # NAVSIM experts reach 65 m in 4 s: look further ahead than il.yaml
-      x_min: -16.0
+    bev:                     # NAVSIM experts reach 65 m in 4 s: look further ahead than il.yaml (47 m)
       x_max: 79.0
-      y_min: -31.5
-      y_max: 31.5
-      resolution_m: 1.0

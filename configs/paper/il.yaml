@@ -1,6 +1,8 @@
 # Paper-size FeaXDrive-IL for GPUs: DiT 16 layers x 8 heads x 384 wide with RMSNorm + SwiGLU,
 # bf16 mixed precision, DDP over 4 GPUs, per-GPU batch 32 (total 128), 100 epochs, AdamW
 # lr 1e-4 / wd 1e-4 / betas (0.9, 0.95), warmup-cosine, grad clip 1.0 (feaxdrive.md section 3).
+# An overlay of configs/il.yaml: only what differs from it is written here (weight decay, betas,
+# grad clip and batch size are il.yaml's already).
 # On the synthetic benchmark with the BEV encoder:
 #   feax fit --config configs/il.yaml --config configs/paper/il.yaml
 # With cached InternVL3-2B features add configs/paper/vlm_features.yaml.
@@ -11,15 +13,11 @@ trainer:
   precision: bf16-mixed
   max_epochs: 100
   check_val_every_n_epoch: 5
-  gradient_clip_val: 1.0
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
-    init_args: {save_dir: runs, name: paper-il}
+    init_args: {name: paper-il}
 model:
   init_args:
     lr: 1.0e-4
-    weight_decay: 1.0e-4
-    betas: [0.9, 0.95]
     warmup_steps: 1000
     min_lr_ratio: 0.0
     planner:
@@ -30,10 +28,8 @@ model:
             width: 384
             depth: 16
             heads: 8
-            mlp_ratio: 4.0
             norm: rmsnorm
             mlp: swiglu
-            cross_attention_every: 1
             token_dim: 384
         encoders:
           - class_path: BEVRasterEncoder
@@ -41,12 +37,10 @@ model:
               in_channels: 9
               channels: [32, 64, 128, 256]
               out_dim: 384
-              token_grid: 8
+              token_grid: 8         # the encoder's default, set back from il.yaml's 4 (list items merge)
 data:
   init_args:
-    batch_size: 32
-    eval_batch_size: 64
-    num_workers: 8
+    num_workers: 8          # per GPU process; the batch (32 per GPU) is il.yaml's
     bev:                    # 128 x 128 at 0.5 m (the raster default)
       x_min: -16.0
       x_max: 47.5

@@ -1,37 +1,24 @@
-# The FeaXDrive-IL planner on the synthetic benchmark (CPU-sized): x0 prediction, cosine
-# schedule (T = 100), DDIM 80/60/40/20/0, DiT 4 x 4 x 128 with cross-attention to BEV tokens,
-# adaptive curvature regulariser in training, drivable-area guidance on the last 3 DDIM steps.
-# Shared by configs/il.yaml and the GRPO configs (GRPO loads the IL weights into this planner).
+# The FeaXDrive-IL planner on the synthetic benchmark (CPU-sized), shared by configs/il.yaml and
+# the GRPO configs (GRPO loads the IL weights into this planner). Only what differs from the
+# DiffusionPlanner defaults is written here; the defaults are the paper's recipe: x0 prediction,
+# cosine schedule (T = 100), DDIM 80/60/40/20/0, x0 clamped to the normalised range, guidance on
+# the last 3 DDIM steps (GuidanceSchedule()), and a DiT 4 x 4 x 128 (DiTDenoiser's defaults).
 class_path: feax.planner.DiffusionPlanner
 init_args:
-  parameterisation: x0
-  schedule: cosine
-  num_train_timesteps: 100
-  inference_timesteps: [80, 60, 40, 20, 0]
-  normalization: datamodule   # the synthetic train split's own ranges (stored in the checkpoint)
-  clamp_x0: true
+  normalization: datamodule   # the synthetic train split's own ranges (stored in the checkpoint), not NAVSIM's
   denoiser:
-    class_path: DiTDenoiser
-    init_args:
-      width: 128
-      depth: 4
-      heads: 4
-      mlp_ratio: 4.0
-      norm: layernorm
-      mlp: gelu
-      cross_attention_every: 1
-      token_dim: 128
+    class_path: DiTDenoiser   # 4 layers x 4 heads x 128, cross-attention to the BEV tokens every layer
   encoders:
     - class_path: BEVRasterEncoder
       init_args:
         in_channels: 9          # the nine DEFAULT_BEV_CHANNELS of feax.data.raster
-        channels: [16, 32, 64]
-        out_dim: 128
-        token_grid: 4
+        channels: [16, 32, 64]  # CPU-sized (default [32, 64, 128])
+        token_grid: 4           # 16 tokens per scene (default 8 x 8 = 64): CPU-sized
   sampler:
+    # deterministic DDIM at evaluation (eta 0). It also owns GRPO's sampling floors
+    # (sigma_min_sample 0.04, sigma_min_log_prob 0.1, noise_clip 5, log_prob_clamp (-5, 2): the
+    # authors' values are its defaults); GRPOModule only sets the chains' eta.
     class_path: DDIMSampler
-    init_args:
-      eta: 0.0
   regularisers:
     # The paper's form (weight 0.01, min_speed_mps 0, max_excess null) makes training collapse on
     # this stop-heavy data: near-standstill predictions have centimetre steps whose curvature is
@@ -43,13 +30,4 @@ init_args:
         min_speed_mps: 1.0
         max_excess: 1.0
   guidance:
-    - class_path: DrivableAreaGuidance
-      init_args:
-        margin_m: 0.3
-        temperature_m: 0.2
-        trigger: near_boundary
-  guidance_schedule:
-    num_guided_steps: 3
-    step_size: 0.05
-    heading_scale: 0.1
-    inner_iterations: 1
+    - class_path: DrivableAreaGuidance   # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults)

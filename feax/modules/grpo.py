@@ -71,11 +71,9 @@ class GRPOModule(ILModule):
         rewards: rewards summed with their `weight`s into r (e.g. PDMSReward +
             CurvatureFeasibilityReward for FA-GRPO).
         group_size: G chains per scene (paper 8).
-        eta: DDIM stochasticity of the policy (paper 1.0).
-        sigma_min_sample: floor of the sampling std (paper 0.04); None keeps the sampler's.
-        sigma_min_log_prob: floor of the std in the log-density (paper 0.1); None keeps the sampler's.
-        noise_clip: clip of the standard-normal step noise (paper 5); None keeps the sampler's.
-        log_prob_clamp: per-element log-density clamp (paper (-5, 2)); None keeps the sampler's.
+        eta: DDIM stochasticity of the policy (paper 1.0). The chains' other sampling settings
+            (std floors, noise clip, log-density clamp) are the planner's sampler's own
+            (``planner.init_args.sampler.init_args``; DDIMSampler's defaults are the paper's).
         step_gamma: step weights w_k = step_gamma^(K - 1 - k) (paper 0.6).
         step_reduction: "sum" over steps (the paper's formula) or "mean" (the authors' code); the
             BC term uses the same reduction.
@@ -105,10 +103,6 @@ class GRPOModule(ILModule):
         rewards: list[Reward] | None = None,
         group_size: int = 8,
         eta: float = 1.0,
-        sigma_min_sample: float | None = 0.04,
-        sigma_min_log_prob: float | None = 0.1,
-        noise_clip: float | None = 5.0,
-        log_prob_clamp: tuple[float, float] | None = (-5.0, 2.0),
         step_gamma: float = 0.6,
         step_reduction: StepReduction = "sum",
         bc_weight: float = 0.1,
@@ -159,7 +153,6 @@ class GRPOModule(ILModule):
         names = [type(r).__name__ for r in self.rewards]
         if len(set(names)) != len(names):
             raise ValueError(f"GRPOModule: each reward class may appear once (their logs are keyed by class name), got {names}")
-        self._configure_sampler(sigma_min_sample, sigma_min_log_prob, noise_clip, log_prob_clamp)
         self.reference = copy.deepcopy(planner).requires_grad_(False).eval()
         self.il_checkpoint = il_checkpoint
         self.il_weights = il_weights
@@ -178,24 +171,6 @@ class GRPOModule(ILModule):
         self.gradient_clip_val = gradient_clip_val
         self._restored = False
         self.last_timing: dict[str, float] = {}
-
-    def _configure_sampler(self, sigma_min_sample, sigma_min_log_prob, noise_clip, log_prob_clamp) -> None:
-        """Set the GRPO policy's sampling floors on the planner's sampler (the reference copies it)."""
-        sampler = self.planner.sampler
-        for attr, value in (
-            ("sigma_min_sample", sigma_min_sample),
-            ("sigma_min_log_prob", sigma_min_log_prob),
-            ("noise_clip", noise_clip),
-            ("log_prob_clamp", log_prob_clamp),
-        ):
-            if value is None:
-                continue
-            if not hasattr(sampler, attr):
-                raise ValueError(
-                    f"GRPOModule: {attr} is set but the planner's sampler {type(sampler).__name__} has no such option; "
-                    f"use DDIMSampler or set {attr}: null"
-                )
-            setattr(sampler, attr, tuple(float(v) for v in value) if attr == "log_prob_clamp" else float(value))
 
     # ------------------------------------------------------------------------------ IL weights
     def load_il_checkpoint(self, path: str | Path) -> None:

@@ -81,7 +81,6 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "x0.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature.yaml": {pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature_paper.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
-        "guidance.yaml": set(),
     }
     assert set(allowed) == set(ROWS)
     for row, keys in allowed.items():

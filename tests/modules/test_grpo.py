@@ -1,6 +1,7 @@
 """GRPOModule: objective sign, BC gradient, frozen reference, IL checkpoint loading, resume."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -97,6 +98,30 @@ def test_log_probs_of_the_rollout_are_reproduced_under_unchanged_weights():
     lp = m.planner.chain_log_prob(batch, group.rollout.chain, m.eta)
     torch.testing.assert_close(lp, group.rollout.log_probs, atol=1e-5, rtol=1e-5)
     assert m.planner.sampler.sigma_min_log_prob == 0.1 and m.planner.sampler.sigma_min_sample == 0.04
+
+
+def test_the_planners_sampler_owns_the_chains_sampling_settings():
+    """GRPOModule sets only eta: the std floors, noise clip and clamp are the sampler's own (YAML:
+    planner.init_args.sampler.init_args), and the stored log-probs are computed with them."""
+    from feax.samplers import DDIMSampler
+
+    planner = tiny_planner()
+    planner.sampler = DDIMSampler(sigma_min_sample=0.2, sigma_min_log_prob=10.0, noise_clip=1.0, log_prob_clamp=None)
+    m = module(planner=planner)
+    s = m.planner.sampler
+    assert (s.sigma_min_sample, s.sigma_min_log_prob, s.noise_clip, s.log_prob_clamp) == (0.2, 10.0, 1.0, None)
+    assert m.reference.sampler.sigma_min_log_prob == 10.0  # the frozen reference samples alike
+    group = m.collect(collate_scenes(scene_list(2)))
+    # with the density's std floored at 10 and each step's deviation at most one sampling sigma
+    # (noise clipped at 1, sigma < 1.5 here), each element's log N(d; 0, 10^2) lies within 0.012
+    # of -log(10) - log(2 pi) / 2; unclamped, so the (B, G, K) per-step means do too
+    top = -math.log(10.0) - 0.5 * math.log(2 * math.pi)
+    lp = group.rollout.log_probs
+    assert lp.shape == (2, 8, len(m.planner.inference_timesteps))
+    assert (lp <= top + 1e-6).all() and (lp >= top - 0.012).all(), (lp.min(), lp.max(), top)
+    # the four settings that GRPOModule used to copy onto the sampler are gone from it
+    with pytest.raises(TypeError, match="sigma_min_sample"):
+        GRPOModule(planner=tiny_planner(), il_checkpoint=None, rewards=[LateralReward()], sigma_min_sample=0.04)
 
 
 def test_ppo_ratio_option_at_first_update_matches_plain_gradient():
@@ -249,14 +274,14 @@ def il_run(tmp_path_factory):
     return work, dataset, ckpt
 
 
-@pytest.mark.parametrize("config", ["grpo.yaml", pytest.param("grpo_plain.yaml", marks=pytest.mark.slow)])
-def test_grpo_configs_fast_dev_run_after_il(il_run, config, monkeypatch):
+@pytest.mark.parametrize("configs", [["grpo.yaml"], ["grpo.yaml", "grpo_plain.yaml"]], ids=["grpo", "grpo_plain"])
+def test_grpo_configs_fast_dev_run_after_il(il_run, configs, monkeypatch):
     from feax.cli import main
 
     work, dataset, _ = il_run
     monkeypatch.chdir(work)  # the default il_checkpoint pattern runs/il/version_*/... resolves here
-    assert main(["fit", "--config", str(CONFIGS / config), *_cli_data_args(dataset),
-                 "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"]) == 0
+    args = [a for c in configs for a in ("--config", str(CONFIGS / c))]
+    assert main(["fit", *args, *_cli_data_args(dataset), "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"]) == 0
 
 
 @pytest.mark.slow
