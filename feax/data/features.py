@@ -138,9 +138,15 @@ class FeatureStore:
     """Read-only access to a feature store folder.
 
     Example:
-        >>> store = FeatureStore("features/internvl3")
-        >>> x = store.get(token)      # np.ndarray (S, C), float32
-        >>> store.width               # C
+        >>> import tempfile
+        >>> root = tempfile.mkdtemp()
+        >>> with FeatureStoreWriter(root, width=4) as w:
+        ...     w.add("scene-a", np.ones((3, 4), np.float32))
+        >>> store = FeatureStore(root)
+        >>> store.get("scene-a").shape    # np.ndarray (S, C), float32
+        (3, 4)
+        >>> store.width                   # C
+        4
 
     Readers open shards lazily and keep them memory-mapped; the handles are re-opened after a
     fork (DataLoader workers), so a store object can be shared with worker processes.

@@ -3,19 +3,15 @@
 The data is a handful of hand-built scenes written into tmp_path, so the configs' own synthetic
 generation is not exercised here; everything else in each YAML is.
 """
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
 from feax.cli import main
+from tests.helpers import CONFIGS, write_dataset
+from tests.helpers import fit_args as _fit_args
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "modules"))  # --import-mode=importlib adds no test folders
-from il_helpers import write_dataset  # noqa: E402
-
-CONFIGS = Path(__file__).parents[2] / "configs"
 ROWS = sorted(p.name for p in (CONFIGS / "ablation").glob("*.yaml"))
 
 
@@ -25,20 +21,7 @@ def dataset(tmp_path_factory):
 
 
 def fit_args(dataset, tmp_path, *configs, extra=()):
-    args = ["fit"]
-    for c in configs:
-        args += ["--config", str(CONFIGS / c)]
-    return args + [
-        f"--data.init_args.root={dataset}",
-        "--data.init_args.generate=false",
-        "--data.init_args.batch_size=4",
-        "--data.init_args.eval_batch_size=4",
-        "--trainer.fast_dev_run=1",
-        "--trainer.accelerator=cpu",
-        "--trainer.devices=1",
-        f"--trainer.default_root_dir={tmp_path}",
-        *extra,
-    ]
+    return _fit_args(*configs, root=dataset, tmp_path=tmp_path, extra=extra)
 
 
 def test_il_yaml_fast_dev_run(dataset, tmp_path):
@@ -108,7 +91,9 @@ def test_paper_vlm_features_config(dataset, tmp_path):
         for s in load_scenes(dataset):
             w.add(s.token, rng.normal(size=(6, 1536)).astype(np.float32))
     extra = [
-        "--trainer.strategy=auto", "--trainer.precision=32-true", "--data.init_args.num_workers=0",
+        "--trainer.strategy=auto",
+        "--trainer.precision=32-true",
+        "--data.init_args.num_workers=0",
         f"--data.init_args.features_dir={store}",
         # a small DiT keeps this a unit test; the paper-size one is exercised by the slow test above
         "--model.init_args.planner.init_args.denoiser.init_args.width=32",
@@ -131,18 +116,41 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
     log = [f"--trainer.logger.init_args.save_dir={tmp_path}", "--trainer.logger.init_args.name=run"]
     args = fit_args(dataset, tmp_path, "il.yaml", extra=log)
     args.remove("--trainer.fast_dev_run=1")
-    args += ["--trainer.max_epochs=1", "--trainer.limit_train_batches=2", "--trainer.check_val_every_n_epoch=1", "--trainer.limit_val_batches=1"]
+    args += [
+        "--trainer.max_epochs=1",
+        "--trainer.limit_train_batches=2",
+        "--trainer.check_val_every_n_epoch=1",
+        "--trainer.limit_val_batches=1",
+    ]
     assert main(args) == 0
     ckpts = sorted((tmp_path / "run" / "version_0" / "checkpoints").glob("*.ckpt"))
     names = [c.name for c in ckpts]
     assert "last.ckpt" in names and any(n.startswith("best-") for n in names), names
     last = tmp_path / "run" / "version_0" / "checkpoints" / "last.ckpt"
     capsys.readouterr()
-    test_args = ["test", "--config", str(CONFIGS / "il.yaml"), f"--data.init_args.root={dataset}", "--data.init_args.generate=false",
-                 "--trainer.accelerator=cpu", "--trainer.devices=1", *log, f"--ckpt_path={last}"]
+    test_args = [
+        "test",
+        "--config",
+        str(CONFIGS / "il.yaml"),
+        f"--data.init_args.root={dataset}",
+        "--data.init_args.generate=false",
+        "--trainer.accelerator=cpu",
+        "--trainer.devices=1",
+        *log,
+        f"--ckpt_path={last}",
+    ]
     assert main(test_args) == 0
     printed = capsys.readouterr().out
-    for key in ("test/pdms", "test/nc", "test/dac", "test/ttc", "test/comfort", "test/ep", "test/da_violation_rate", "test/curvature_violation_rate"):
+    for key in (
+        "test/pdms",
+        "test/nc",
+        "test/dac",
+        "test/ttc",
+        "test/comfort",
+        "test/ep",
+        "test/da_violation_rate",
+        "test/curvature_violation_rate",
+    ):
         assert key in printed, key
     a = ILModule.load_from_checkpoint(last, map_location="cpu")
     b = ILModule.load_from_checkpoint(last, map_location="cpu")

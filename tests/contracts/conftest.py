@@ -4,6 +4,7 @@ A component that constructs with its defaults needs nothing here; one with requi
 arguments (or special inputs) gets an entry in SETTINGS, keyed by class name. Never branch on
 the class inside a test.
 """
+
 import pytest
 import torch
 
@@ -60,7 +61,14 @@ def settings():
 @pytest.fixture
 def batch():
     scenes = [
-        straight_road_scene("c0", speed=8.0, agents=[AgentSpec(25.0, 0.0, speed=4.0), AgentSpec(40.0, 3.5, type=AgentType.TRAFFIC_CONE, length=0.5, width=0.5)]),
+        straight_road_scene(
+            "c0",
+            speed=8.0,
+            agents=[
+                AgentSpec(25.0, 0.0, speed=4.0),
+                AgentSpec(40.0, 3.5, type=AgentType.TRAFFIC_CONE, length=0.5, width=0.5),
+            ],
+        ),
         straight_road_scene("c1", speed=2.0, num_lanes=3, agents=[AgentSpec(12.0, 0.0)]),
     ]
     b = collate_scenes(scenes)

@@ -4,13 +4,13 @@ A new component (or plugin) gets these tests without writing any: shapes, dtype,
 outputs, gradients where the kind needs them, determinism under a seed, and resolution by short
 class name through the same jsonargparse machinery the CLI uses.
 """
+
 import pytest
 import torch
 from jsonargparse import ArgumentParser
 
 from feax.guidance import GuidanceContext
 from feax.registry import registries
-
 
 
 def _resolve_short_name(kind: str, name: str, settings: dict):

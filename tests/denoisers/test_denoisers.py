@@ -5,7 +5,9 @@ from feax.denoisers import DENOISERS, DiTDenoiser, MLPDenoiser
 
 SMALL = {
     "DiTDenoiser": dict(width=32, depth=2, heads=4, token_dim=16),
-    "DiTDenoiser-rms-swiglu": dict(width=32, depth=3, heads=2, token_dim=16, norm="rmsnorm", mlp="swiglu", cross_attention_every=2),
+    "DiTDenoiser-rms-swiglu": dict(
+        width=32, depth=3, heads=2, token_dim=16, norm="rmsnorm", mlp="swiglu", cross_attention_every=2
+    ),
     "MLPDenoiser": dict(width=32, depth=2, token_dim=16),
 }
 

@@ -1,4 +1,5 @@
 """The curvature estimator against analytic curves and a plain-numpy reference of the spec."""
+
 import math
 
 import numpy as np

@@ -1,4 +1,5 @@
 """CollisionGuidance and the signed box distance (against shapely)."""
+
 import math
 
 import numpy as np
@@ -12,25 +13,10 @@ from feax.guidance import CollisionGuidance, DrivableAreaGuidance, GuidanceConte
 from feax.guidance.collision import signed_box_distance
 from feax.guidance.update import guidance_cost
 from feax.testing import AgentSpec, straight_road_scene
+from tests.helpers import navsim_to_metres, navsim_to_norm, straight_plan
 
-# NAVSIM min-max statistics (feaxdrive.md section 1), as the planner's normaliser uses them
-LO = torch.tensor([-1.57, -19.68, -1.67])
-HI = torch.tensor([65.17, 22.32, 1.86])
-
-
-def to_metres(z):
-    return (z + 1) / 2 * (HI - LO) + LO
-
-
-def to_norm(m):
-    return 2 * (m - LO) / (HI - LO) - 1
-
-
-def straight_plan(speed=10.0, y=None, heading=None):
-    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
-    y = torch.zeros(8) if y is None else torch.as_tensor(y, dtype=torch.float32)
-    h = torch.zeros(8) if heading is None else torch.as_tensor(heading, dtype=torch.float32)
-    return torch.stack([speed * t, y, h], -1)
+# the planner's normaliser with the NAVSIM statistics (feaxdrive.md section 1)
+to_metres, to_norm = navsim_to_metres, navsim_to_norm
 
 
 def _poly(box):
@@ -87,7 +73,9 @@ def test_penetration_depth_is_the_minimum_translation():
 
 
 def test_gradients_are_finite():
-    a = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0], [0.0, 0.0, 0.0, 4.0, 2.0], [1.0, 1.0, 0.5, 4.0, 2.0]], requires_grad=True)
+    a = torch.tensor(
+        [[0.0, 0.0, 0.0, 4.0, 2.0], [0.0, 0.0, 0.0, 4.0, 2.0], [1.0, 1.0, 0.5, 4.0, 2.0]], requires_grad=True
+    )
     b = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0], [7.0, 5.0, 0.0, 4.0, 2.0], [1.5, 1.0, 0.2, 4.0, 2.0]])
     signed_box_distance(a, b).sum().backward()
     assert torch.isfinite(a.grad).all()

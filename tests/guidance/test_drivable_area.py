@@ -1,4 +1,5 @@
 """DrivableAreaGuidance on hand-built roads: corner distances, trigger modes, the default schedule."""
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -10,25 +11,10 @@ from feax.geometry.polygons import points_in_polygons
 from feax.guidance import DrivableAreaGuidance, GuidanceContext, GuidanceSchedule, guide
 from feax.testing import straight_road_scene
 from feax.types import PACIFICA, PolygonType
+from tests.helpers import navsim_to_metres, navsim_to_norm, straight_plan
 
-# NAVSIM min-max statistics (feaxdrive.md section 1), as the planner's normaliser uses them
-LO = torch.tensor([-1.57, -19.68, -1.67])
-HI = torch.tensor([65.17, 22.32, 1.86])
-
-
-def to_metres(z):
-    return (z + 1) / 2 * (HI - LO) + LO
-
-
-def to_norm(m):
-    return 2 * (m - LO) / (HI - LO) - 1
-
-
-def straight_plan(speed=10.0, y=None, heading=None):
-    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
-    y = torch.zeros(8) if y is None else torch.as_tensor(y, dtype=torch.float32)
-    h = torch.zeros(8) if heading is None else torch.as_tensor(heading, dtype=torch.float32)
-    return torch.stack([speed * t, y, h], -1)
+# the planner's normaliser with the NAVSIM statistics (feaxdrive.md section 1)
+to_metres, to_norm = navsim_to_metres, navsim_to_norm
 
 ROAD_RIGHT, ROAD_LEFT = -1.75, 5.25  # straight_road_scene() roadblock, y extent
 
@@ -142,14 +128,19 @@ def test_uses_a_supplied_sdf_and_builds_once(road):
 
 
 def test_samples_read_their_own_scene():
-    scenes = [straight_road_scene("narrow", lane_width=3.0, num_lanes=1), straight_road_scene("wide", lane_width=3.5, num_lanes=3)]
+    scenes = [
+        straight_road_scene("narrow", lane_width=3.0, num_lanes=1),
+        straight_road_scene("wide", lane_width=3.5, num_lanes=3),
+    ]
     batch = collate_scenes(scenes)
     index = torch.tensor([1, 0, 0, 1, 1])
     plans = torch.stack([straight_plan(8.0, y=torch.full((8,), v)) for v in (0.0, 0.0, 0.4, 2.0, -0.4)])
     op = DrivableAreaGuidance(trigger="always")
     together = op.cost(plans, GuidanceContext(batch, index))
     for n, i in enumerate(index.tolist()):
-        alone = op.cost(plans[n : n + 1], GuidanceContext(collate_scenes([scenes[i]]), torch.zeros(1, dtype=torch.long)))
+        alone = op.cost(
+            plans[n : n + 1], GuidanceContext(collate_scenes([scenes[i]]), torch.zeros(1, dtype=torch.long))
+        )
         torch.testing.assert_close(together[n : n + 1], alone)
     sdf = drivable_sdf_batch(batch)
     assert sdf[0].max() < sdf[1].max()

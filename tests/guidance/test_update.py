@@ -1,11 +1,12 @@
 """The planner-side update: schedule, normalisation, clamp, operator sums."""
+
 import pytest
 import torch
 
+from feax.data.scene import collate_scenes
 from feax.guidance import GuidanceContext, GuidanceOperator, GuidanceSchedule, guide
 from feax.guidance.update import guidance_cost, normalise_gradient
 from feax.testing import straight_road_scene
-from feax.data.scene import collate_scenes
 
 
 class Pull(GuidanceOperator):
@@ -63,7 +64,9 @@ def test_inner_iterations_clamp_and_no_grad(ctx):
         out = guide(x, [Pull(target)], ctx, 1, GuidanceSchedule(step_size=1.0, num_guided_steps=1, inner_iterations=3))
     assert (out == 1.0).all()
     one = guide(torch.zeros(2, 8, 3), [Pull(target)], ctx, 1, GuidanceSchedule(num_guided_steps=1))
-    three = guide(torch.zeros(2, 8, 3), [Pull(target)], ctx, 1, GuidanceSchedule(num_guided_steps=1, inner_iterations=3))
+    three = guide(
+        torch.zeros(2, 8, 3), [Pull(target)], ctx, 1, GuidanceSchedule(num_guided_steps=1, inner_iterations=3)
+    )
     torch.testing.assert_close(three, 3 * one)  # constant direction: three equal steps
 
 

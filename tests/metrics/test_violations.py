@@ -1,5 +1,6 @@
 """Violation metrics (exact polygon test vs shapely, speed buckets, DDP-style merging) and the
 `feax feasibility` report."""
+
 import csv
 
 import numpy as np
@@ -15,8 +16,9 @@ from feax.metrics import CurvatureViolationRate, DrivableAreaViolationRate, Viol
 from feax.metrics.violations import drivable_violation, speed_bucket
 from feax.testing import straight_road_scene
 from feax.types import PolygonType
+from tests.helpers import CONFORMANCE
 
-SHARED = "/work/shared/data/pdms-conformance"
+SHARED = str(CONFORMANCE)  # the PDMS conformance fixture
 
 
 def plan(speed=10.0, y_end=0.0, radius=None):
@@ -103,13 +105,32 @@ def test_bad_shapes_are_named():
 def test_feasibility_command_report(tmp_path, capsys):
     scenes = [straight_road_scene("s0"), straight_road_scene("s1", speed=3.0)]
     write_shard(tmp_path / "scenes" / "shard.npz", scenes)
-    traj = torch.stack([torch.stack([plan(), plan(y_end=-3.0)]), torch.stack([plan(radius=3.0, speed=3.0), plan(speed=3.0)])])
+    traj = torch.stack(
+        [torch.stack([plan(), plan(y_end=-3.0)]), torch.stack([plan(radius=3.0, speed=3.0), plan(speed=3.0)])]
+    )
     np.savez(tmp_path / "p.npz", tokens=np.array(["s1", "s0"])[::-1].copy(), trajectories=traj.numpy())
-    rc = main(["feasibility", "--scenes", str(tmp_path / "scenes"), "--proposals", str(tmp_path / "p.npz"), "--out", str(tmp_path / "r.csv")])
+    rc = main(
+        [
+            "feasibility",
+            "--scenes",
+            str(tmp_path / "scenes"),
+            "--proposals",
+            str(tmp_path / "p.npz"),
+            "--out",
+            str(tmp_path / "r.csv"),
+        ]
+    )
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "r.csv")))
     assert [(r["token"], r["proposal"]) for r in rows] == [("s0", "0"), ("s0", "1"), ("s1", "0"), ("s1", "1")]
-    assert list(rows[0]) == ["token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m"]
+    assert list(rows[0]) == [
+        "token",
+        "proposal",
+        "max_abs_curvature",
+        "curvature_violation",
+        "drivable_violation",
+        "min_corner_sdf_m",
+    ]
     assert [r["curvature_violation"] for r in rows] == ["0", "0", "1", "0"]
     assert [r["drivable_violation"] for r in rows] == ["0", "1", "1", "0"]
     # straight plan on y = 0: corners 1.1485 m inside the right edge (y = -1.75)
@@ -121,17 +142,47 @@ def test_feasibility_command_report(tmp_path, capsys):
 def test_feasibility_command_missing_token(tmp_path, capsys):
     write_shard(tmp_path / "s.npz", [straight_road_scene("s0")])
     np.savez(tmp_path / "p.npz", tokens=np.array(["nope"]), trajectories=np.zeros((1, 1, 8, 3), np.float32))
-    rc = main(["feasibility", "--scenes", str(tmp_path / "s.npz"), "--proposals", str(tmp_path / "p.npz"), "--out", str(tmp_path / "r.csv")])
+    rc = main(
+        [
+            "feasibility",
+            "--scenes",
+            str(tmp_path / "s.npz"),
+            "--proposals",
+            str(tmp_path / "p.npz"),
+            "--out",
+            str(tmp_path / "r.csv"),
+        ]
+    )
     assert rc != 0
     err = capsys.readouterr().err
     assert "'nope'" in err and "Traceback" not in err
     np.savez(tmp_path / "bad.npz", tokens=np.array(["s0"]), trajectories=np.zeros((1, 8, 3), np.float32))
-    rc = main(["feasibility", "--scenes", str(tmp_path / "s.npz"), "--proposals", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "r.csv")])
+    rc = main(
+        [
+            "feasibility",
+            "--scenes",
+            str(tmp_path / "s.npz"),
+            "--proposals",
+            str(tmp_path / "bad.npz"),
+            "--out",
+            str(tmp_path / "r.csv"),
+        ]
+    )
     assert rc != 0 and "'trajectories'" in capsys.readouterr().err
 
 
 def test_conformance_fixture_sdf_sign_agrees_with_the_exact_test(tmp_path):
-    rc = main(["feasibility", "--scenes", f"{SHARED}/scenes", "--proposals", f"{SHARED}/proposals.npz", "--out", str(tmp_path / "r.csv")])
+    rc = main(
+        [
+            "feasibility",
+            "--scenes",
+            f"{SHARED}/scenes",
+            "--proposals",
+            f"{SHARED}/proposals.npz",
+            "--out",
+            str(tmp_path / "r.csv"),
+        ]
+    )
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "r.csv")))
     assert len(rows) == 80

@@ -1,11 +1,11 @@
 """GRPOModule: objective sign, BC gradient, frozen reference, IL checkpoint loading, resume."""
+
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
 import lightning.pytorch as pl
-import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
@@ -18,6 +18,7 @@ from feax.modules import GRPOModule, ILModule
 from feax.planner import DiffusionPlanner
 from feax.rewards.base import Reward
 from feax.testing import straight_road_scene
+from tests.helpers import CONFIGS, data_args, write_dataset
 
 
 class LateralReward(Reward):
@@ -29,7 +30,9 @@ class LateralReward(Reward):
 
 def tiny_planner(seed: int = 0) -> DiffusionPlanner:
     torch.manual_seed(seed)
-    return DiffusionPlanner(MLPDenoiser(width=32, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)])
+    return DiffusionPlanner(
+        MLPDenoiser(width=32, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)]
+    )
 
 
 def scene_list(n: int = 4):
@@ -152,8 +155,15 @@ def loader(n: int = 4, batch_size: int = 2) -> DataLoader:
 
 def trainer(tmp: Path, **kw) -> pl.Trainer:
     args = dict(
-        default_root_dir=str(tmp), accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
-        enable_model_summary=False, enable_checkpointing=False, limit_val_batches=0, num_sanity_val_steps=0,
+        default_root_dir=str(tmp),
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        enable_checkpointing=False,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
     )
     args.update(kw)
     return pl.Trainer(**args)
@@ -174,7 +184,11 @@ def _state(p):
 
 
 def test_il_checkpoint_loads_into_policy_and_frozen_reference(tmp_path, il_checkpoint):
-    il_state = {k[len("planner."):]: v for k, v in torch.load(il_checkpoint, weights_only=False)["state_dict"].items() if k.startswith("planner.")}
+    il_state = {
+        k[len("planner.") :]: v
+        for k, v in torch.load(il_checkpoint, weights_only=False)["state_dict"].items()
+        if k.startswith("planner.")
+    }
     m = module(il_checkpoint=str(il_checkpoint), lr=1e-3, group_size=4, bc_weight=0.1)
     t = trainer(tmp_path / "grpo", max_steps=3)
     t.fit(m, train_dataloaders=loader())
@@ -189,8 +203,14 @@ def test_il_checkpoint_loads_into_policy_and_frozen_reference(tmp_path, il_check
     moved = [k for k, v in m.planner.state_dict().items() if v.is_floating_point() and not torch.equal(v, il_state[k])]
     assert moved
     # the hacking diagnostics are logged
-    for key in ("train/reward/LateralReward/mean", "train/adv/std", "train/rollout/reverse_frac", "train/loss/bc",
-                "train/rollout/curvature_violation_rate", "train/time/reward_s"):
+    for key in (
+        "train/reward/LateralReward/mean",
+        "train/adv/std",
+        "train/rollout/reverse_frac",
+        "train/loss/bc",
+        "train/rollout/curvature_violation_rate",
+        "train/time/reward_s",
+    ):
         assert key in t.callback_metrics, key
 
 
@@ -202,7 +222,9 @@ def test_missing_il_checkpoint_says_to_run_il_first(tmp_path):
 
 def test_mismatched_il_checkpoint_is_a_clear_error(tmp_path, il_checkpoint):
     torch.manual_seed(0)
-    other = DiffusionPlanner(MLPDenoiser(width=48, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)])
+    other = DiffusionPlanner(
+        MLPDenoiser(width=48, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)]
+    )
     m = module(planner=other, il_checkpoint=str(il_checkpoint))
     with pytest.raises(ValueError, match="does not match model.init_args.planner"):
         trainer(tmp_path, max_steps=1).fit(m, train_dataloaders=loader())
@@ -238,35 +260,33 @@ def test_resume_from_a_grpo_checkpoint_without_the_il_checkpoint(tmp_path, il_ch
 
 
 # ---------------------------------------------------------------------------- the YAML configs
-CONFIGS = Path(__file__).parents[2] / "configs"
-
-
 def _cli_data_args(dataset):
-    return [
-        f"--data.init_args.root={dataset}", "--data.init_args.generate=false",
-        "--data.init_args.batch_size=2", "--data.init_args.eval_batch_size=4",
-        "--trainer.accelerator=cpu", "--trainer.devices=1", "--trainer.enable_progress_bar=false",
-    ]
+    return data_args(dataset, batch_size=2)
 
 
 @pytest.fixture(scope="module")
 def il_run(tmp_path_factory):
     """A one-step `feax fit --config configs/il.yaml` in a temporary working directory."""
     import os
-    import sys
 
     from feax.cli import main
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from il_helpers import write_dataset
 
     work = tmp_path_factory.mktemp("grpo-cli")
     dataset = write_dataset(work / "data", {"train": 4, "val": 4, "test": 4})
     old = os.getcwd()
     os.chdir(work)
     try:
-        rc = main(["fit", "--config", str(CONFIGS / "il.yaml"), *_cli_data_args(dataset),
-                   "--trainer.max_steps=1", "--trainer.check_val_every_n_epoch=1", "--trainer.limit_val_batches=1"])
+        rc = main(
+            [
+                "fit",
+                "--config",
+                str(CONFIGS / "il.yaml"),
+                *_cli_data_args(dataset),
+                "--trainer.max_steps=1",
+                "--trainer.check_val_every_n_epoch=1",
+                "--trainer.limit_val_batches=1",
+            ]
+        )
     finally:
         os.chdir(old)
     assert rc == 0
@@ -281,7 +301,10 @@ def test_grpo_configs_fast_dev_run_after_il(il_run, configs, monkeypatch):
     work, dataset, _ = il_run
     monkeypatch.chdir(work)  # the default il_checkpoint pattern runs/il/version_*/... resolves here
     args = [a for c in configs for a in ("--config", str(CONFIGS / c))]
-    assert main(["fit", *args, *_cli_data_args(dataset), "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"]) == 0
+    assert (
+        main(["fit", *args, *_cli_data_args(dataset), "--model.init_args.group_size=2", "--trainer.fast_dev_run=1"])
+        == 0
+    )
 
 
 @pytest.mark.slow
@@ -290,15 +313,38 @@ def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch,
 
     work, dataset, il_ckpt = il_run
     monkeypatch.chdir(work)
-    assert main(["fit", "--config", str(CONFIGS / "grpo.yaml"), *_cli_data_args(dataset),
-                 "--model.init_args.group_size=2", "--trainer.max_steps=1", "--trainer.limit_val_batches=0"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                "--config",
+                str(CONFIGS / "grpo.yaml"),
+                *_cli_data_args(dataset),
+                "--model.init_args.group_size=2",
+                "--trainer.max_steps=1",
+                "--trainer.limit_val_batches=0",
+            ]
+        )
+        == 0
+    )
     (grpo_ckpt,) = list(work.glob("runs/grpo/version_*/checkpoints/last.ckpt"))
 
     def table(config, ckpt):
         capsys.readouterr()
         # guidance differentiates during evaluation: no inference mode (grpo.yaml sets this itself)
-        assert main(["test", "--config", str(CONFIGS / config), *_cli_data_args(dataset), f"--ckpt_path={ckpt}",
-                     "--trainer.inference_mode=false"]) == 0
+        assert (
+            main(
+                [
+                    "test",
+                    "--config",
+                    str(CONFIGS / config),
+                    *_cli_data_args(dataset),
+                    f"--ckpt_path={ckpt}",
+                    "--trainer.inference_mode=false",
+                ]
+            )
+            == 0
+        )
         out = capsys.readouterr().out
         return sorted({w for w in out.split() if w.startswith("test/")})
 
@@ -311,7 +357,8 @@ def test_rollout_guidance_option_shapes_the_chains_and_their_log_probs():
 
     torch.manual_seed(0)
     planner = DiffusionPlanner(
-        MLPDenoiser(width=32, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)],
+        MLPDenoiser(width=32, depth=1, token_dim=16),
+        encoders=[EgoStatusEncoder(out_dim=16, hidden=16)],
         guidance=[DrivableAreaGuidance(trigger="always", resolution_m=0.5)],
     )
     batch = collate_scenes(scene_list(2))

@@ -1,6 +1,3 @@
-import sys
-from pathlib import Path
-
 import lightning.pytorch as pl
 import pytest
 import torch
@@ -13,8 +10,7 @@ from feax.modules import ILModule
 from feax.modules.il import DisplacementError, PlanningScore, warmup_cosine
 from feax.planner import DiffusionPlanner
 from feax.testing import straight_road_scene
-sys.path.insert(0, str(Path(__file__).parent))  # --import-mode=importlib adds no test folders
-from il_helpers import varied_scenes, write_dataset  # noqa: E402
+from tests.helpers import varied_scenes, write_dataset
 
 
 def tiny_module(**kw):
@@ -29,8 +25,14 @@ def tiny_module(**kw):
 
 def trainer(tmp_path, **kw):
     args = dict(
-        default_root_dir=tmp_path, accelerator="cpu", devices=1, max_epochs=1, logger=False,
-        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+        default_root_dir=tmp_path,
+        accelerator="cpu",
+        devices=1,
+        max_epochs=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
     )
     args.update(kw)
     return pl.Trainer(**args)
@@ -74,7 +76,9 @@ def test_planning_score_expert_vs_off_road():
     full = coll.compute()
     assert full["val/da_violation_rate"].item() == pytest.approx(0.5)
     assert full["val/curvature_violation_rate"].item() == pytest.approx(0.0)
-    assert full["val/plans_ge2mps"].item() == 2 and full["val/drivable_violation_rate_ge2mps"].item() == pytest.approx(0.5)
+    assert full["val/plans_ge2mps"].item() == 2 and full["val/drivable_violation_rate_ge2mps"].item() == pytest.approx(
+        0.5
+    )
 
 
 def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_path):
@@ -91,7 +95,19 @@ def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_pat
     torch.testing.assert_close(module.planner.normalizer.low, lo - pad)
     torch.testing.assert_close(module.planner.normalizer.high, hi + pad)
     logged = tr.callback_metrics
-    for key in ("val/pdms", "val/nc", "val/dac", "val/ttc", "val/comfort", "val/ep", "val/da_violation_rate", "val/curvature_violation_rate", "val/ade", "val/loss", "train/loss"):
+    for key in (
+        "val/pdms",
+        "val/nc",
+        "val/dac",
+        "val/ttc",
+        "val/comfort",
+        "val/ep",
+        "val/da_violation_rate",
+        "val/curvature_violation_rate",
+        "val/ade",
+        "val/loss",
+        "train/loss",
+    ):
         assert key in logged, key
     ckpt = tr.checkpoint_callback.best_model_path or tr.checkpoint_callback.last_model_path
     assert ckpt
@@ -108,14 +124,31 @@ def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_pat
     assert torch.equal(a, b)
     # and test prints / logs every subscore
     res = trainer(tmp_path).test(fresh, datamodule=dm, verbose=False)[0]
-    assert {"test/pdms", "test/nc", "test/dac", "test/ttc", "test/comfort", "test/ep", "test/da_violation_rate", "test/curvature_violation_rate"} <= set(res)
+    assert {
+        "test/pdms",
+        "test/nc",
+        "test/dac",
+        "test/ttc",
+        "test/comfort",
+        "test/ep",
+        "test/da_violation_rate",
+        "test/curvature_violation_rate",
+    } <= set(res)
 
 
 def test_evaluation_does_not_depend_on_batching(tmp_path):
     root = write_dataset(tmp_path / "data")
     module = tiny_module()
-    r8 = trainer(tmp_path).validate(module, datamodule=SceneDataModule(root=str(root), generate=False, batch_size=8, eval_batch_size=8), verbose=False)[0]
-    r3 = trainer(tmp_path).validate(module, datamodule=SceneDataModule(root=str(root), generate=False, batch_size=3, eval_batch_size=3), verbose=False)[0]
+    r8 = trainer(tmp_path).validate(
+        module,
+        datamodule=SceneDataModule(root=str(root), generate=False, batch_size=8, eval_batch_size=8),
+        verbose=False,
+    )[0]
+    r3 = trainer(tmp_path).validate(
+        module,
+        datamodule=SceneDataModule(root=str(root), generate=False, batch_size=3, eval_batch_size=3),
+        verbose=False,
+    )[0]
     for k in ("val/pdms", "val/ade", "val/curvature_violation_rate"):
         assert r8[k] == pytest.approx(r3[k], rel=1e-5, abs=1e-6), k
 
@@ -124,7 +157,9 @@ def test_ema_tracks_weights(tmp_path):
     root = write_dataset(tmp_path / "data")
     module = tiny_module(ema_decay=0.5)
     before = [p.clone() for p in module.ema_planner.parameters()]
-    trainer(tmp_path, max_steps=3, limit_val_batches=0).fit(module, datamodule=SceneDataModule(root=str(root), generate=False, batch_size=8))
+    trainer(tmp_path, max_steps=3, limit_val_batches=0).fit(
+        module, datamodule=SceneDataModule(root=str(root), generate=False, batch_size=8)
+    )
     moved = any(not torch.equal(a, b) for a, b in zip(before, module.ema_planner.parameters()))
     assert moved and module.eval_planner is module.ema_planner
     assert all(not p.requires_grad for p in module.ema_planner.parameters())

@@ -1,21 +1,18 @@
 """The plugin's config: both plugin components resolve by short name and show up in the logs."""
+
 import csv
 import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers import REPO as ROOT
+from tests.helpers import data_args, write_dataset
+
 PLUGIN_CONFIG = ROOT / "plugins" / "feax-lanekeep" / "configs" / "grpo_lanekeep.yaml"
 
 
 def _data_args(dataset):
-    return [
-        f"--data.init_args.root={dataset}", "--data.init_args.generate=false",
-        "--data.init_args.batch_size=2", "--data.init_args.eval_batch_size=4",
-        "--trainer.accelerator=cpu", "--trainer.devices=1", "--trainer.enable_progress_bar=false",
-    ]
+    return data_args(dataset, batch_size=2)
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +21,6 @@ def workdir(tmp_path_factory):
         pytest.skip("feax-lanekeep is not installed (pip install -e plugins/feax-lanekeep)")
     from feax.cli import main
 
-    sys.path.insert(0, str(ROOT / "tests" / "modules"))
-    from il_helpers import write_dataset
-
     work = tmp_path_factory.mktemp("lanekeep")
     dataset = write_dataset(work / "data", {"train": 4, "val": 4, "test": 4})
     import os
@@ -34,8 +28,19 @@ def workdir(tmp_path_factory):
     old = os.getcwd()
     os.chdir(work)
     try:
-        assert main(["fit", "--config", str(ROOT / "configs" / "il.yaml"), *_data_args(dataset), "--trainer.max_steps=1",
-                     "--trainer.limit_val_batches=0"]) == 0
+        assert (
+            main(
+                [
+                    "fit",
+                    "--config",
+                    str(ROOT / "configs" / "il.yaml"),
+                    *_data_args(dataset),
+                    "--trainer.max_steps=1",
+                    "--trainer.limit_val_batches=0",
+                ]
+            )
+            == 0
+        )
     finally:
         os.chdir(old)
     return work, dataset
@@ -46,9 +51,15 @@ def test_print_config_names_both_plugin_components(workdir, capsys, monkeypatch)
 
     work, dataset = workdir
     monkeypatch.chdir(work)
-    assert main(["fit", "--config", str(ROOT / "configs" / "grpo.yaml"), "--config", str(PLUGIN_CONFIG), "--print_config"]) == 0
+    assert (
+        main(["fit", "--config", str(ROOT / "configs" / "grpo.yaml"), "--config", str(PLUGIN_CONFIG), "--print_config"])
+        == 0
+    )
     out = capsys.readouterr().out
-    assert "class_path: feax_lanekeep.guidance.LaneCentreGuidance" in out or "class_path: feax_lanekeep.LaneCentreGuidance" in out
+    assert (
+        "class_path: feax_lanekeep.guidance.LaneCentreGuidance" in out
+        or "class_path: feax_lanekeep.LaneCentreGuidance" in out
+    )
     assert "feax_lanekeep" in out and "ProgressComfortReward" in out
 
 
@@ -57,9 +68,24 @@ def test_short_run_logs_both_plugin_components(workdir, monkeypatch):
 
     work, dataset = workdir
     monkeypatch.chdir(work)
-    assert main(["fit", "--config", str(ROOT / "configs" / "grpo.yaml"), "--config", str(PLUGIN_CONFIG), *_data_args(dataset),
-                 "--model.init_args.group_size=2", "--trainer.max_steps=1", "--trainer.limit_val_batches=1",
-                 "--trainer.val_check_interval=1", "--trainer.log_every_n_steps=1"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                "--config",
+                str(ROOT / "configs" / "grpo.yaml"),
+                "--config",
+                str(PLUGIN_CONFIG),
+                *_data_args(dataset),
+                "--model.init_args.group_size=2",
+                "--trainer.max_steps=1",
+                "--trainer.limit_val_batches=1",
+                "--trainer.val_check_interval=1",
+                "--trainer.log_every_n_steps=1",
+            ]
+        )
+        == 0
+    )
     (metrics,) = list(work.glob("runs/grpo_lanekeep/version_*/metrics.csv"))
     columns = next(csv.reader(metrics.open()))
     assert "train/reward/ProgressComfortReward/mean" in columns

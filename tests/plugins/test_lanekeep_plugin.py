@@ -1,6 +1,6 @@
 """The example plugin in plugins/feax-lanekeep: behaviour of its two components."""
+
 import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2] / "plugins" / "feax-lanekeep"
 @pytest.fixture(scope="module")
 def lanekeep():
     if importlib.util.find_spec("feax_lanekeep") is None:
-        sys.path.insert(0, str(ROOT))  # not installed: import from the source tree
+        pytest.skip(f"feax-lanekeep is not installed (pip install -e {ROOT})")
     import feax_lanekeep
 
     return feax_lanekeep
@@ -42,7 +42,9 @@ def test_lane_centre_guidance_pulls_towards_centerline(lanekeep):
     # descent moves the left plan right (-y) and the right plan left (+y)
     assert (grad[1, :, 1] > 0).all() and (grad[2, :, 1] < 0).all()
     # a misaligned heading costs more than an aligned one at the same position
-    tilted = op.cost(_straight(0.0, heading=0.3)[None], ctx.__class__(batch=ctx.batch, scene_index=torch.zeros(1, dtype=torch.long)))
+    tilted = op.cost(
+        _straight(0.0, heading=0.3)[None], ctx.__class__(batch=ctx.batch, scene_index=torch.zeros(1, dtype=torch.long))
+    )
     assert tilted.item() > cost[0].item()
 
 

@@ -1,4 +1,5 @@
 """AdaptiveCurvatureRegulariser: zero on feasible plans, positive on zig-zags, the spec's value."""
+
 import math
 
 import pytest

@@ -1,4 +1,5 @@
 """The robust options of AdaptiveCurvatureRegulariser (speed mask, excess cap)."""
+
 import torch
 
 from feax.regularisers.curvature import AdaptiveCurvatureRegulariser

@@ -1,9 +1,7 @@
 """CurvatureFeasibilityReward and DrivableAreaReward on hand-built trajectories with known answers."""
+
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 import torch
 

@@ -1,4 +1,5 @@
 """PDMSReward: training weights, the curvature comfort check on simulated states, diagnostics."""
+
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,5 @@
 """DDIM / DDPM steps against an independent plain-numpy implementation of Song et al. / Ho et al."""
+
 import math
 
 import numpy as np
@@ -7,7 +8,7 @@ import torch
 from scipy.stats import norm
 
 from feax.diffusion import NoiseSchedule
-from feax.samplers import DDIMSampler, DDPMSampler, SAMPLERS
+from feax.samplers import SAMPLERS, DDIMSampler, DDPMSampler
 
 
 def np_ddim_step(x_t, x0, abar_t, abar_prev, eta, noise):
@@ -65,7 +66,14 @@ def test_stochastic_ddim_step_matches_numpy_and_scipy(abar, t, tp):
     a = abar.double().numpy()
     prev_ref, mean_ref, sigma_ref = np_ddim_step(x_t, x0, a[t], a[tp], 1.0, noise)
     # exact density: no floors, no clamp, summed
-    s = DDIMSampler(eta=1.0, sigma_min_sample=0.0, noise_clip=None, sigma_min_log_prob=0.0, log_prob_clamp=None, log_prob_reduction="sum")
+    s = DDIMSampler(
+        eta=1.0,
+        sigma_min_sample=0.0,
+        noise_clip=None,
+        sigma_min_log_prob=0.0,
+        log_prob_clamp=None,
+        log_prob_reduction="sum",
+    )
     step = s.step(torch.from_numpy(x_t), torch.from_numpy(x0), t, tp, abar.double(), noise=torch.from_numpy(noise))
     np.testing.assert_allclose(step.prev.numpy(), prev_ref, rtol=1e-9)
     np.testing.assert_allclose(step.mean.numpy(), mean_ref, rtol=1e-9)
@@ -116,10 +124,14 @@ def test_ddpm_posterior_matches_numpy(abar):
     x_t, x0, noise = rng.normal(size=(3, 2, 8, 3))
     a = abar.double().numpy()
     mean, var = np_ddpm_posterior(x_t, x0, a[50], a[49])
-    step = DDPMSampler().step(torch.from_numpy(x_t), torch.from_numpy(x0), 50, 49, abar.double(), noise=torch.from_numpy(noise))
+    step = DDPMSampler().step(
+        torch.from_numpy(x_t), torch.from_numpy(x0), 50, 49, abar.double(), noise=torch.from_numpy(noise)
+    )
     np.testing.assert_allclose(step.mean.numpy(), mean, rtol=1e-9)
     np.testing.assert_allclose(step.prev.numpy(), mean + np.sqrt(var) * noise, rtol=1e-9)
-    np.testing.assert_allclose(step.log_prob.numpy(), norm.logpdf(step.prev.numpy(), mean, np.sqrt(var)).reshape(2, -1).sum(1), rtol=1e-9)
+    np.testing.assert_allclose(
+        step.log_prob.numpy(), norm.logpdf(step.prev.numpy(), mean, np.sqrt(var)).reshape(2, -1).sum(1), rtol=1e-9
+    )
 
 
 def test_ddim_eta_one_is_ddpm_posterior(abar):

@@ -4,6 +4,7 @@ Written literally from the spec: explicit least-squares matrices solved with ``p
 sequential ten-step lateral composition, python loops. It shares no code with
 `feax.scoring.simulator`.
 """
+
 from __future__ import annotations
 
 import math

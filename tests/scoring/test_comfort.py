@@ -1,4 +1,5 @@
 """The comfort matrices against scipy's savgol_filter, and the checks against a direct scipy version."""
+
 import math
 
 import numpy as np
@@ -10,7 +11,9 @@ scipy_signal = pytest.importorskip("scipy.signal")
 from feax.scoring.comfort import comfort_checks, comfort_matrices, savgol_matrix  # noqa: E402
 
 
-@pytest.mark.parametrize("window,poly,deriv", [(41, 2, 0), (41, 2, 1), (8, 2, 0), (5, 2, 1), (5, 3, 2), (15, 2, 1), (7, 3, 0)])
+@pytest.mark.parametrize(
+    "window,poly,deriv", [(41, 2, 0), (41, 2, 1), (8, 2, 0), (5, 2, 1), (5, 3, 2), (15, 2, 1), (7, 3, 0)]
+)
 def test_savgol_matrix_equals_scipy(window, poly, deriv):
     S = savgol_matrix(41, window, poly, deriv, 0.1)
     want = scipy_signal.savgol_filter(np.eye(41), window, poly, deriv=deriv, delta=0.1, axis=0, mode="interp")

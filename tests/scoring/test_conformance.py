@@ -1,16 +1,15 @@
-"""NAVSIM v1.1's own scores of the conformance set (tests/data/pdms-conformance) are reproduced."""
+"""NAVSIM v1.1's own scores of the conformance set (tests/fixtures/pdms-conformance) are reproduced."""
+
 import csv
-from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from feax.cli import main
 from feax.data.scene import collate_scenes, load_scenes
 from feax.scoring import PDMScorer
+from tests.helpers import CONFORMANCE as DATA
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "pdms-conformance"
 DISCRETE = ("nc", "dac", "ddc", "ttc", "comfort")
 CONTINUOUS = ("ep", "pdms")
 
@@ -45,7 +44,19 @@ def test_scorer_reproduces_navsim_v11():
 
 def test_feax_score_cli_reproduces_navsim_v11(tmp_path):
     out = tmp_path / "scores.csv"
-    rc = main(["score", "--scenes", str(DATA / "scenes"), "--proposals", str(DATA / "proposals.npz"), "--out", str(out), "--batch-size", "3"])
+    rc = main(
+        [
+            "score",
+            "--scenes",
+            str(DATA / "scenes"),
+            "--proposals",
+            str(DATA / "proposals.npz"),
+            "--out",
+            str(out),
+            "--batch-size",
+            "3",
+        ]
+    )
     assert rc == 0
     rows = list(csv.DictReader(open(out)))
     assert list(rows[0]) == ["token", "proposal", "nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms", "progress_m"]

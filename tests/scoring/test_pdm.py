@@ -1,4 +1,5 @@
 """Hand-built scenes with known answers (feax.testing.straight_road_scene)."""
+
 import math
 
 import numpy as np
@@ -46,10 +47,15 @@ def test_leaving_the_road_gives_dac_zero():
     assert bool(r.non_drivable[0, 0, -1]) and not bool(r.non_drivable[0, 0, 0])
 
 
-@pytest.mark.parametrize("agent_type,expected_nc", [(AgentType.TRAFFIC_CONE, 0.5), (AgentType.VEHICLE, 0.0), (AgentType.BARRIER, 0.5), (AgentType.PEDESTRIAN, 0.0)])
+@pytest.mark.parametrize(
+    "agent_type,expected_nc",
+    [(AgentType.TRAFFIC_CONE, 0.5), (AgentType.VEHICLE, 0.0), (AgentType.BARRIER, 0.5), (AgentType.PEDESTRIAN, 0.0)],
+)
 def test_hitting_a_static_object_or_a_stopped_agent(agent_type, expected_nc):
     size = (0.6, 0.6) if agent_type != AgentType.VEHICLE else (4.5, 1.9)
-    scene = straight_road_scene(speed=10.0, agents=[AgentSpec(x=30.0, y=0.0, type=agent_type, length=size[0], width=size[1])])
+    scene = straight_road_scene(
+        speed=10.0, agents=[AgentSpec(x=30.0, y=0.0, type=agent_type, length=size[0], width=size[1])]
+    )
     r = _score(scene, _line(10.0))
     assert float(r.nc[0, 0]) == expected_nc
     assert bool(r.at_fault_collision[0, 0])
@@ -153,11 +159,20 @@ def _rigid(scene, angle, tx, ty):
     boxes[..., 2] = boxes[..., 2] + angle
     center = scene.centerline.astype(np.float64).copy()
     center[:, :2] = pts(center[:, :2])
-    return dict(polygon_vertices=pts(scene.polygon_vertices), agent_boxes=boxes, centerline=center, agent_velocity=scene.agent_velocity @ Rm.T)
+    return dict(
+        polygon_vertices=pts(scene.polygon_vertices),
+        agent_boxes=boxes,
+        centerline=center,
+        agent_velocity=scene.agent_velocity @ Rm.T,
+    )
 
 
 def test_scores_are_invariant_to_a_rigid_transform_of_the_whole_scene():
-    agents = [AgentSpec(x=35.0, y=0.3), AgentSpec(x=-12.0, y=3.5, speed=14.0), AgentSpec(x=20.0, y=0.2, type=AgentType.TRAFFIC_CONE, length=0.5, width=0.5)]
+    agents = [
+        AgentSpec(x=35.0, y=0.3),
+        AgentSpec(x=-12.0, y=3.5, speed=14.0),
+        AgentSpec(x=20.0, y=0.2, type=AgentType.TRAFFIC_CONE, length=0.5, width=0.5),
+    ]
     scene = straight_road_scene(speed=9.0, agents=agents)
     props = [_line(9.0), _line(9.0, y=2.0), _line(4.0), _line(9.0, y=-4.0)]
     zig = _line(8.0)
@@ -166,19 +181,24 @@ def test_scores_are_invariant_to_a_rigid_transform_of_the_whole_scene():
     props.append(zig)
     traj = torch.from_numpy(np.stack(props).astype(np.float64))
     grid = proposal_reference_poses(traj)
-    s0 = initial_states(torch.tensor([[9.0, 0.0]], dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64)).repeat(len(props), 1)
+    s0 = initial_states(torch.tensor([[9.0, 0.0]], dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64)).repeat(
+        len(props), 1
+    )
     base = score_states(collate_scenes([scene]).to(torch.float64), simulate(s0, grid)[None])
     angle, tx, ty = 2.4, 120.0, -75.0
     moved = _rigid(scene, angle, tx, ty)
     batch = collate_scenes([scene]).to(torch.float64)
-    V = batch.polygons.shape[2]
     polys = torch.from_numpy(moved["polygon_vertices"])
     off = scene.polygon_offsets
     for i in range(scene.num_polygons):
         ring = polys[off[i] : off[i + 1]]
         batch.polygons[0, i, : len(ring)] = ring
         batch.polygons[0, i, len(ring) :] = ring[0]
-    batch = batch.replace(agent_boxes=torch.from_numpy(moved["agent_boxes"])[None], centerline=torch.from_numpy(moved["centerline"])[None], agent_velocity=torch.from_numpy(moved["agent_velocity"])[None])
+    batch = batch.replace(
+        agent_boxes=torch.from_numpy(moved["agent_boxes"])[None],
+        centerline=torch.from_numpy(moved["centerline"])[None],
+        agent_velocity=torch.from_numpy(moved["agent_velocity"])[None],
+    )
     g2 = grid.clone()
     c, s = math.cos(angle), math.sin(angle)
     g2[..., 0] = c * grid[..., 0] - s * grid[..., 1] + tx
@@ -226,7 +246,9 @@ def test_training_weights_and_extra_comfort():
     want = aggregate(r.nc, r.dac, r.ddc, r.ttc, r.ep, r.comfort, {"ep": 10, "ttc": 5, "comfort": 10})
     assert torch.equal(r.pdms, want)
     traj = torch.from_numpy(np.stack(props)[None])
-    r2 = PDMScorer(weights={"ep": 10, "ttc": 5, "comfort": 10}).score(collate_scenes([scene]), traj, extra_comfort=torch.tensor([[False, True]]))
+    r2 = PDMScorer(weights={"ep": 10, "ttc": 5, "comfort": 10}).score(
+        collate_scenes([scene]), traj, extra_comfort=torch.tensor([[False, True]])
+    )
     assert r2.comfort[0].tolist() == [0.0, float(r.comfort[0, 1])]
     assert abs(float(r2.pdms[0, 0]) - (10 * float(r.ep[0, 0]) + 5) / 25) < 1e-12
 
@@ -250,9 +272,14 @@ def _busy_scene(seed):
         kind = rng.choice([AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE])
         agents.append(
             AgentSpec(
-                x=float(rng.uniform(-30, 60)), y=float(rng.uniform(-3, 7)), heading=float(rng.uniform(-math.pi, math.pi)),
+                x=float(rng.uniform(-30, 60)),
+                y=float(rng.uniform(-3, 7)),
+                heading=float(rng.uniform(-math.pi, math.pi)),
                 speed=float(rng.uniform(0, 12)) if kind != AgentType.TRAFFIC_CONE else 0.0,
-                length=4.5 if kind == AgentType.VEHICLE else 0.6, width=1.9 if kind == AgentType.VEHICLE else 0.6, type=int(kind), track_id=i + 1,
+                length=4.5 if kind == AgentType.VEHICLE else 0.6,
+                width=1.9 if kind == AgentType.VEHICLE else 0.6,
+                type=int(kind),
+                track_id=i + 1,
             )
         )
     return straight_road_scene(token=f"busy{seed}", speed=float(rng.uniform(0, 12)), agents=agents)
@@ -266,7 +293,14 @@ def test_sparse_collision_metrics_equal_the_dense_reference():
     props = []
     for sc in scenes:
         v = float(sc.ego_velocity[0])
-        props.append(np.stack([_line(v * f, y=dy) + rng.normal(0, 0.3, (8, 3)) * [1, 1, 0.05] for f, dy in zip(rng.uniform(0, 1.5, 8), rng.uniform(-2, 4, 8))]))
+        props.append(
+            np.stack(
+                [
+                    _line(v * f, y=dy) + rng.normal(0, 0.3, (8, 3)) * [1, 1, 0.05]
+                    for f, dy in zip(rng.uniform(0, 1.5, 8), rng.uniform(-2, 4, 8))
+                ]
+            )
+        )
     batch = collate_scenes(scenes)
     states = PDMScorer().simulate(batch, torch.from_numpy(np.stack(props)))
     flags = ego_area_flags(batch, states)

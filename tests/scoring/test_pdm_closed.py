@@ -1,8 +1,6 @@
 """PDM-Closed on hand-built scenes, and `feax reference`."""
-import math
 
 import numpy as np
-import pytest
 import torch
 
 from feax.cli import main
@@ -44,7 +42,14 @@ def test_batch_and_list_inputs_agree_and_curves_are_followed():
     s = np.clip(b.centerline[:, 0], 0, None)
     R = 60.0
     th = s / R
-    b.centerline = np.stack([np.where(b.centerline[:, 0] > 0, R * np.sin(th), b.centerline[:, 0]), np.where(b.centerline[:, 0] > 0, R * (1 - np.cos(th)), 0.0), np.where(b.centerline[:, 0] > 0, th, 0.0)], -1).astype(np.float32)
+    b.centerline = np.stack(
+        [
+            np.where(b.centerline[:, 0] > 0, R * np.sin(th), b.centerline[:, 0]),
+            np.where(b.centerline[:, 0] > 0, R * (1 - np.cos(th)), 0.0),
+            np.where(b.centerline[:, 0] > 0, th, 0.0),
+        ],
+        -1,
+    ).astype(np.float32)
     out = pdm_closed_trajectory([a, b])
     assert out.shape == (2, 51, 3)
     assert torch.allclose(out, pdm_closed_trajectory(collate_scenes([a, b])), atol=1e-12)

@@ -1,12 +1,11 @@
 """The batched simulation against the plain single-trajectory numpy transcription of pdms.md 3-4."""
+
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
+import tests.scoring.reference_impl as R
 from feax.scoring.simulator import (
     StateIndex,
     fit_profiles,
@@ -17,10 +16,7 @@ from feax.scoring.simulator import (
     unwrap,
     velocity_fit_matrices,
 )
-sys.path.insert(0, str(Path(__file__).parent))  # --import-mode=importlib adds no test folders
-import reference_impl as R  # noqa: E402
-
-DATA = Path(__file__).resolve().parents[1] / "data" / "pdms-conformance"
+from tests.helpers import CONFORMANCE as DATA
 
 
 def _trajectories(seed=0):
@@ -90,7 +86,9 @@ def test_reference_grid_selects_the_10hz_states():
 def test_straight_constant_speed_is_tracked_exactly_and_lateral_states_vanish():
     t = np.arange(1, 9) * 0.5
     traj = torch.from_numpy(np.stack([10 * t, 0 * t, 0 * t], -1))[None]
-    s0 = initial_states(torch.tensor([[10.0, 0.3]], dtype=torch.float64), torch.tensor([[0.0, 0.5]], dtype=torch.float64))
+    s0 = initial_states(
+        torch.tensor([[10.0, 0.3]], dtype=torch.float64), torch.tensor([[0.0, 0.5]], dtype=torch.float64)
+    )
     st = simulate(s0, proposal_reference_poses(traj))[0]
     np.testing.assert_allclose(st[:, 0].numpy(), np.arange(41) * 1.0, atol=1e-9)
     assert st[:, 1].abs().max() < 1e-12 and st[:, 2].abs().max() < 1e-12
@@ -107,7 +105,9 @@ def test_unwrap_matches_numpy():
 
 def test_float32_simulation_close_to_float64():
     trajs = torch.from_numpy(_trajectories())
-    s0 = initial_states(torch.full((len(trajs), 2), 8.0, dtype=torch.float64), torch.zeros(len(trajs), 2, dtype=torch.float64))
+    s0 = initial_states(
+        torch.full((len(trajs), 2), 8.0, dtype=torch.float64), torch.zeros(len(trajs), 2, dtype=torch.float64)
+    )
     s0[:, 4] = 0
     g = proposal_reference_poses(trajs)
     a = simulate(s0, g)

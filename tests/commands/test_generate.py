@@ -1,0 +1,88 @@
+"""`feax generate`: the command line end to end on a tiny dataset."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+
+from feax.cli import main
+from feax.data.scene import read_scenes
+from feax.data.synthetic.manifest import read_manifest
+
+
+def test_generate_command_writes_splits_report_and_pictures(tmp_path, capsys):
+    out = tmp_path / "syn"
+    rc = main(
+        [
+            "generate",
+            "--out",
+            str(out),
+            "--train",
+            "10",
+            "--val",
+            "2",
+            "--test",
+            "1",
+            "--test-hard",
+            "2",
+            "--seed",
+            "5",
+            "--shard-size",
+            "4",
+            "--workers",
+            "1",
+            "--reference-splits",
+            "test",
+            "--report",
+            "--report-splits",
+            "train",
+            "--pictures",
+            "1",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "train 10, val 2, test 1, test-hard 2 scenes" in text and "rejected drafts:" in text
+    assert "# Dataset report: train (10 scenes)" in text
+    man = read_manifest(out)
+    assert man.complete and [e.count for e in man.shards["train"]] == [4, 4, 2]
+    # only the asked split carries PDM-Closed references
+    assert all(s.reference_trajectory is not None for e in man.shards["test"] for s in read_scenes(out / e.file))
+    assert all(s.reference_trajectory is None for e in man.shards["val"] for s in read_scenes(out / e.file))
+    rep = json.loads((out / "report" / "train" / "report.json").read_text())
+    assert rep["num_scenes"] == 10 and sum(d["count"] for d in rep["scene_types"].values()) == 10
+    assert rep["pictures"]
+    img = cv2.imread(str(out / "report" / "train" / rep["pictures"][0]))
+    assert img is not None and img.ndim == 3 and img.std() > 5  # a drawing, not a blank image
+
+
+def test_generate_command_rejects_bad_options(tmp_path, capsys):
+    assert main(["generate", "--out", str(tmp_path / "x"), "--train", "-1", "--no-progress"]) == 2
+    assert main(["generate", "--out", str(tmp_path / "x"), "--reference-splits", "tset", "--no-progress"]) == 2
+    assert "unknown split" in capsys.readouterr().out
+
+
+def test_generate_into_a_folder_with_another_seed_fails_cleanly(tmp_path, capsys):
+    args = [
+        "generate",
+        "--out",
+        str(tmp_path / "y"),
+        "--train",
+        "2",
+        "--val",
+        "0",
+        "--test",
+        "0",
+        "--test-hard",
+        "0",
+        "--workers",
+        "1",
+        "--reference-splits",
+        "none",
+        "--no-progress",
+    ]
+    assert main(args + ["--seed", "1"]) == 0
+    assert main(args + ["--seed", "2"]) == 1
+    assert "seed 1" in capsys.readouterr().out

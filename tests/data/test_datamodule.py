@@ -1,0 +1,164 @@
+"""SceneDataModule / SceneDataset on hand-built scene folders and a tiny generated dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from feax.data.datamodule import SceneDataModule, SceneDataset, collate, default_data_root
+from feax.data.scene import write_shard
+from feax.data.synthetic.manifest import DatasetIntegrityError
+from feax.testing import AgentSpec, straight_road_scene
+from feax.types import SceneBatch
+
+
+def _scenes(split: str, n: int, offset: float = 0.0):
+    out = []
+    for i in range(n):
+        fut = np.stack(
+            [np.arange(1, 9) * 0.5 * (4 + i), 0.1 * i * np.arange(1, 9), 0.01 * (i - 2) * np.arange(1, 9)], -1
+        )
+        out.append(
+            straight_road_scene(
+                f"{split}-{i}",
+                speed=4.0 + i,
+                expert_future=fut + offset,
+                agents=[AgentSpec(20.0 + i, 0.0, speed=2.0)] * (i % 3),
+            )
+        )
+    return out
+
+
+@pytest.fixture
+def folder(tmp_path):
+    for split, n in (("train", 7), ("val", 3), ("test", 4)):
+        sc = _scenes(split, n)
+        write_shard(tmp_path / split / "shard-00000.npz", sc[:4])
+        if n > 4:
+            write_shard(tmp_path / split / "shard-00001.npz", sc[4:])
+    return tmp_path
+
+
+def test_loaders_yield_scene_batches_and_stats_match_numpy(folder):
+    dm = SceneDataModule(root=str(folder), generate=False, batch_size=3, shuffle=False)
+    dm.prepare_data()
+    dm.setup("fit")
+    fut = np.stack([s.expert_future for s in _scenes("train", 7)])
+    for i, k in enumerate(("x", "y", "heading")):
+        assert dm.stats[k] == pytest.approx([fut[..., i].min(), fut[..., i].max()], abs=1e-6)
+    assert json.loads((folder / "stats.json").read_text()) == dm.stats
+    batches = list(dm.train_dataloader())
+    assert [len(b) for b in batches] == [3, 3, 1]
+    b = batches[0]
+    assert isinstance(b, SceneBatch)
+    assert b.tokens == ["train-0", "train-1", "train-2"]
+    assert b.expert_future.shape == (3, 8, 3) and b.agent_boxes.shape[:3] == (3, 51, 2)
+    assert torch.allclose(b.expert_future, torch.from_numpy(fut[:3]).float())
+    assert [len(x) for x in dm.val_dataloader()] == [3]
+
+
+def test_max_scenes_and_lazy_loading_give_the_same_scenes(folder):
+    dm = SceneDataModule(root=str(folder), generate=False, max_scenes=5, in_memory=False)
+    dm.setup("fit")
+    ds = dm.datasets["train"]
+    assert len(ds) == 5
+    eager = SceneDataset([folder / "train" / "shard-00000.npz", folder / "train" / "shard-00001.npz"])
+    assert [ds.scene(i).token for i in range(5)] == [eager.scene(i).token for i in range(5)]
+    np.testing.assert_array_equal(ds.scene(4).agent_boxes, eager.scene(4).agent_boxes)
+    with pytest.raises(IndexError):
+        ds.scene(5)
+
+
+def test_missing_dataset_without_generation_names_the_folder(tmp_path):
+    dm = SceneDataModule(root=str(tmp_path / "nothing"), generate=False)
+    with pytest.raises(FileNotFoundError, match="nothing"):
+        dm.prepare_data()
+
+
+def test_default_root_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("FEAX_DATA", str(tmp_path / "x"))
+    assert default_data_root() == tmp_path / "x"
+    monkeypatch.delenv("FEAX_DATA")
+    from feax.data.synthetic.generate import GENERATOR_VERSION
+
+    assert default_data_root().name == f"synthetic-v{GENERATOR_VERSION}"
+
+
+def test_bev_extras(folder):
+    from feax.data.raster import RasterConfig, bev_raster
+
+    cfg = RasterConfig(x_min=-10, x_max=30, y_min=-10, y_max=10, resolution_m=1.0)
+    dm = SceneDataModule(root=str(folder), generate=False, batch_size=2, bev=cfg, shuffle=False)
+    dm.setup("fit")
+    b = next(iter(dm.train_dataloader()))
+    want = bev_raster(dm.datasets["train"].scene(0), cfg)
+    assert b.extras["bev"].shape == (2,) + want.shape
+    np.testing.assert_allclose(b.extras["bev"][0].numpy(), want)
+
+
+def test_feature_extras_are_padded_with_masks(folder, tmp_path):
+    from feax.data.features import FeatureStoreWriter
+
+    store = tmp_path / "feats"
+    with FeatureStoreWriter(store, width=4, dtype="float32") as w:
+        for i in range(7):
+            w.add(f"train-{i}", np.full((2 + i % 2, 4), float(i), np.float32))
+    dm = SceneDataModule(root=str(folder), generate=False, batch_size=2, features_dir=str(store), shuffle=False)
+    dm.setup("fit")
+    b = next(iter(dm.train_dataloader()))
+    assert b.extras["features"].shape == (2, 3, 4)
+    assert b.extras["features_mask"].tolist() == [[True, True, False], [True, True, True]]
+    assert float(b.extras["features"][1, 2, 0]) == 1.0 and float(b.extras["features"][0, 2, 0]) == 0.0
+
+
+def test_generates_the_default_dataset_on_first_use(tmp_path):
+    dm = SceneDataModule(
+        root=str(tmp_path / "auto"),
+        train_size=12,
+        val_size=3,
+        test_size=0,
+        test_hard_size=0,
+        shard_size=6,
+        reference_splits=[],
+        batch_size=4,
+        seed=1,
+    )
+    dm.prepare_data()
+    dm.setup("fit")
+    assert len(dm.datasets["train"]) == 12 and len(dm.datasets["val"]) == 3
+    assert (tmp_path / "auto" / "manifest.json").exists() and set(dm.stats) == {"x", "y", "heading"}
+    b = next(iter(dm.train_dataloader()))
+    assert len(b) == 4 and b.expert_future.shape == (4, 8, 3)
+    # a corrupted shard is refused with the file name
+    shard = tmp_path / "auto" / "train" / "shard-00001.npz"
+    shard.write_bytes(shard.read_bytes()[:-10] + b"0123456789")
+    with pytest.raises(DatasetIntegrityError, match="shard-00001.npz: checksum mismatch"):
+        SceneDataModule(root=str(tmp_path / "auto"), generate=False).setup("fit")
+
+
+def test_configurable_from_yaml_through_jsonargparse(folder):
+    from jsonargparse import ArgumentParser
+
+    parser = ArgumentParser()
+    parser.add_class_arguments(SceneDataModule, "data")
+    cfg = parser.parse_object(
+        {
+            "data": {
+                "root": str(folder),
+                "generate": False,
+                "batch_size": 2,
+                "bev": {"resolution_m": 1.0, "x_min": -8.0, "x_max": 24.0, "y_min": -8.0, "y_max": 8.0},
+            }
+        }
+    )
+    dm = parser.instantiate(cfg).data
+    assert dm.batch_size == 2 and dm.bev.resolution_m == 1.0
+
+
+def test_collate_without_extras():
+    sc = _scenes("t", 2)
+    b = collate([(s, {}) for s in sc])
+    assert b.extras == {} and b.tokens == ["t-0", "t-1"]

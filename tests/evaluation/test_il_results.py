@@ -1,0 +1,77 @@
+"""The results writer with the real planner and ILModule: intermediates, and a `Trainer.test` run."""
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from feax import evaluation as ev
+from feax.data.scene import collate_scenes
+from feax.testing import straight_road_scene
+
+
+def small_planner():
+    from feax.denoisers import MLPDenoiser
+    from feax.encoders import EgoStatusEncoder
+    from feax.guidance.drivable_area import DrivableAreaGuidance
+    from feax.planner import DiffusionPlanner
+
+    torch.manual_seed(0)
+    return DiffusionPlanner(
+        MLPDenoiser(width=32, depth=2, token_dim=32),
+        encoders=[EgoStatusEncoder(out_dim=32, hidden=32)],
+        guidance=[
+            DrivableAreaGuidance(trigger="always", x_min=-10.0, x_max=70.0, y_min=-20.0, y_max=20.0, resolution_m=0.5)
+        ],
+    ).eval()
+
+
+def scenes():
+    return [straight_road_scene(f"s{i}", speed=3.0 + 3 * i) for i in range(3)]
+
+
+def test_planner_intermediates_agree_with_the_planner():
+    planner = small_planner()
+    batch = collate_scenes(scenes())
+    out = ev.planner_intermediates(planner, batch, seed=3)
+    noise = planner.initial_noise(batch, 1, 3)
+    guided = planner.sample(batch, 1, noise=noise, eta=0.0, guidance=True)[:, 0]
+    unguided = planner.sample(batch, 1, noise=noise, eta=0.0, guidance=False)[:, 0]
+    torch.testing.assert_close(out["plan"], guided)
+    torch.testing.assert_close(out["plan_before_guidance"], unguided)
+    assert not torch.allclose(guided, unguided)  # guidance "always" moved the plan
+    steps = out["x0_steps"]
+    assert steps.shape == (3, len(planner.inference_timesteps), 8, 3)
+    # DDIM's last step lands on its x0 estimate: the last recorded x0 is the plan
+    torch.testing.assert_close(steps[:, -1], guided, atol=1e-4, rtol=1e-4)
+
+
+def test_results_writer_with_the_ilmodule(tmp_path):
+    from feax.modules import ILModule
+
+    module = ILModule(small_planner(), eval_guidance=True)
+    writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=2)
+    loader = DataLoader(scenes(), batch_size=2, collate_fn=collate_scenes)
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        inference_mode=False,
+        default_root_dir=str(tmp_path),
+        callbacks=[writer],
+    )
+    trainer.test(module, loader, verbose=False)
+    rows = ev.read_results_csv(tmp_path / "eval" / "results.csv")
+    assert [r["token"] for r in rows] == ["s0", "s1", "s2"]
+    # the rows' plans are the module's evaluation plans (per-token noise: batching does not matter)
+    plans = np.load(tmp_path / "eval" / "plans.npz")["trajectories"][:, 0]
+    want = module.plan(collate_scenes(scenes()))[:, 0].numpy()
+    np.testing.assert_allclose(plans, want, rtol=1e-4, atol=1e-3)  # float32, different batching
+    # and the summary's PDMS equals the module's own logged metric
+    logged = trainer.callback_metrics.get("test/pdms")
+    if logged is not None:
+        assert writer.summary["scores"]["pdms"] == pytest.approx(float(logged), abs=1e-5)
+    assert len(list((tmp_path / "eval" / "figures" / "worst").glob("*.png"))) == 2
