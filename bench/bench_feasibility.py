@@ -5,113 +5,71 @@ Measures, in one process and on one device:
   - guidance cost per guided DDIM step (`guide` with DrivableAreaGuidance, SDF cached),
   - regulariser forward + backward per training step (AdaptiveCurvatureRegulariser),
   - the planner's full sampling call with and without guidance,
-each against one forward of the denoiser of configs/il.yaml (whatever denoiser it names). Scenes:
-the PDMS conformance fixture (10 real-looking scenes, tiled to the batch size).
+each against one forward of the denoiser of the config (configs/il.yaml by default; built by
+`feax.evaluation.load_model`, the loader of the CLI, with the NAVSIM normalisation constants).
+Scenes: the PDMS conformance fixture (10 real-looking scenes, tiled to the batch size).
 
-    python bench/bench_feasibility.py [--device cuda] [--batch 32] [--samples 1] [--repeats 20]
+    python bench/bench_feasibility.py [--config configs/il.yaml] [--device cuda] [--batch 32]
+        [--samples 1] [--repeats 20] [--threads 1] [--tiny]
 """
+
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
+import sys
 from pathlib import Path
 
 import torch
-import yaml
+from _timing import Timing, clock_name, measure, measure_interleaved, ratio_table
 
 ROOT = Path(__file__).resolve().parents[1]
-FIXTURE = ROOT.parent / "shared" / "data" / "pdms-conformance" / "scenes"
+FIXTURE = ROOT / "tests" / "fixtures" / "pdms-conformance" / "scenes"
 
 
-def _clock(device: torch.device):
-    # on a shared CPU, wall time of long calls includes time waiting for a core; the process's
-    # CPU time does not (and sums all threads); on CUDA only wall time means anything
-    return time.perf_counter if device.type == "cuda" else time.process_time
+def build_planner(configs: list[str], device: torch.device):
+    """The DiffusionPlanner and BEV raster settings of LightningCLI configs, as `feax fit` builds
+    them (normalisation set to the NAVSIM constants, so no dataset statistics are needed)."""
+    from feax.evaluation import load_model
+
+    model, dm = load_model(
+        configs,
+        overrides=["--model.init_args.planner.init_args.normalization=navsim", "--trainer.logger=false"],
+    )
+    return model.planner.to(device).eval(), getattr(dm, "bev", None)
 
 
-def timer(fn, repeats: int, device: torch.device, warmup: int = 3) -> float:
-    """Median time of fn() in milliseconds: wall (CUDA, synchronised) or process CPU time (CPU)."""
-    clock = _clock(device)
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = clock()
-        fn()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        times.append((clock() - t0) * 1e3)
-    return statistics.median(times)
-
-
-def interleaved(fns, repeats: int, device: torch.device, warmup: int = 2) -> list[float]:
-    """Median ms of each fn (clock as `timer`), run round-robin so load changes hit all alike."""
-    clock = _clock(device)
-    for _ in range(warmup):
-        for fn in fns:
-            fn()
-    times: list[list[float]] = [[] for _ in fns]
-    for _ in range(repeats):
-        for i, fn in enumerate(fns):
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            t0 = clock()
-            fn()
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            times[i].append((clock() - t0) * 1e3)
-    return [statistics.median(t) for t in times]
-
-
-def build_planner(config: Path):
-    """The DiffusionPlanner of a LightningCLI config (normalisation forced to the NAVSIM constants)."""
-    from jsonargparse import ArgumentParser
-
-    import feax.components  # noqa: F401  (registers the short names)
-    from feax.planner import DiffusionPlanner
-
-    cfg = yaml.safe_load(config.read_text())
-    planner_cfg = cfg["model"]["init_args"]["planner"]
-    planner_cfg["init_args"]["normalization"] = "navsim"
-    parser = ArgumentParser(exit_on_error=False)
-    parser.add_argument("--planner", type=DiffusionPlanner)
-    ns = parser.parse_object({"planner": planner_cfg})
-    bev = cfg.get("data", {}).get("init_args", {}).get("bev")
-    return parser.instantiate(ns).planner, bev
-
-
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "il.yaml")
+    ap.add_argument(
+        "--config", action="append", help="LightningCLI config(s), applied in order (default configs/il.yaml)"
+    )
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--batch", type=int, default=32, help="scenes per call")
     ap.add_argument("--samples", type=int, default=1, help="G samples per scene at inference")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
-    args = ap.parse_args()
+    ap.add_argument("--tiny", action="store_true", help="2 scenes, 1 repeat: a smoke run, not a measurement")
+    args = ap.parse_args(argv)
+    if args.tiny:
+        args.batch, args.samples, args.repeats = 2, 1, 1
     torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
+    configs = args.config or [str(ROOT / "configs" / "il.yaml")]
 
     from feax.data.raster import SDF_WINDOW, RasterConfig, bev_raster, drivable_sdf, drivable_sdf_batch
     from feax.data.scene import collate_scenes, load_scenes
     from feax.guidance import DrivableAreaGuidance, GuidanceContext, guide
     from feax.regularisers import AdaptiveCurvatureRegulariser
 
-    planner, bev_cfg = build_planner(args.config)
-    planner = planner.to(dev).eval()
-    base = load_scenes(FIXTURE) if FIXTURE.exists() else []
-    if not base:
-        from feax.testing import straight_road_scene
-
-        base = [straight_road_scene(f"s{i}") for i in range(10)]
+    planner, raster = build_planner(configs, dev)
+    base = load_scenes(FIXTURE)
     scenes = [base[i % len(base)] for i in range(args.batch)]
-    raster = RasterConfig(**bev_cfg) if bev_cfg else RasterConfig()
+    raster = raster or RasterConfig()
     batch = collate_scenes(scenes, [{"bev": bev_raster(s, raster)} for s in scenes]).to(dev)
     B, G, H = args.batch, args.samples, 8
     N = B * G
+    reps = args.repeats
+    warm = 0 if args.tiny else 3  # untimed calls before each measurement (lazy allocations, caches)
 
     # ---------------------------------------------------------------- denoiser forward (baseline)
     with torch.no_grad():
@@ -126,23 +84,24 @@ def main() -> None:
         with torch.no_grad():
             planner.predict(x_t, t_vec, tok_n, ego_n, mask_n)
 
-    t_den = timer(denoise, args.repeats, dev)
+    rows: list[tuple[str, Timing]] = [("denoiser forward, B*G rows (baseline)", measure(denoise, reps, warm, dev))]
 
-    # ---------------------------------------------------------------- SDF build
-    t_sdf_scene = timer(lambda: drivable_sdf(scenes[0], SDF_WINDOW), args.repeats, dev)
-    t_sdf_batch = timer(lambda: drivable_sdf_batch(batch, SDF_WINDOW), max(3, args.repeats // 4), dev, warmup=1)
-
-    # ---------------------------------------------------------------- BEV raster (per training sample)
-    t_bev = timer(lambda: bev_raster(scenes[1 % len(scenes)], raster), args.repeats, dev)
-
-    # ---------------------------------------------------------------- guidance per guided step
+    # ---------------------------------------------------------------- SDF, raster, guidance, regulariser
+    rows.append(
+        ("SDF build, one scene (301 x 451)", measure(lambda: drivable_sdf(scenes[0], SDF_WINDOW), reps, warm, dev))
+    )
+    t_sdf_batch = measure(lambda: drivable_sdf_batch(batch, SDF_WINDOW), max(1, reps // 4), min(warm, 1), dev)
+    rows.append((f"SDF build, batch of {B} scenes", t_sdf_batch))
+    rows.append(
+        (f"BEV raster, one scene {tuple(raster.shape)}", measure(lambda: bev_raster(scenes[-1], raster), reps, warm, dev))
+    )
     op = DrivableAreaGuidance(trigger="always").to(dev)  # every sample guided: the worst case
     ctx = GuidanceContext(batch, torch.arange(B, device=dev).repeat_interleave(G))
     op.sdf(ctx)  # built once per sampling call, as in the planner
     x0 = (torch.rand(N, H, 3, device=dev) * 2 - 1) * 0.3
-    t_guide = timer(lambda: guide(x0, [op], ctx, 3, planner.guidance_schedule, planner.normalizer.denormalize), args.repeats, dev)
-
-    # ---------------------------------------------------------------- regulariser per training step
+    schedule, denorm = planner.guidance_schedule, planner.normalizer.denormalize
+    t_guide = measure(lambda: guide(x0, [op], ctx, 3, schedule, denorm), reps, warm, dev)
+    rows.append(("guidance, one guided DDIM step (B*G rows)", t_guide))
     reg = AdaptiveCurvatureRegulariser()
     x_train = torch.randn(B, H, 3, device=dev) * 10
 
@@ -150,43 +109,51 @@ def main() -> None:
         x = x_train.clone().requires_grad_(True)
         reg(x).backward()
 
-    t_reg = timer(regularise, args.repeats, dev)
+    rows.append((f"regulariser fwd+bwd, training step (B = {B})", measure(regularise, reps, warm, dev)))
 
     # ---------------------------------------------------------------- whole planner call
-    gen = lambda: torch.Generator(device=dev).manual_seed(0)  # noqa: E731
+    def gen():
+        return torch.Generator(device=dev).manual_seed(0)
+
     # the SDF precomputed off the critical path (e.g. by data-loader workers into extras["sdf"])
     pre = batch.replace(extras={**batch.extras, "sdf": drivable_sdf_batch(batch, SDF_WINDOW)})
-    t_plain, t_guided, t_pre = interleaved(
+    t_plain, t_guided, t_pre = measure_interleaved(
         [
             lambda: planner.sample(batch, G, generator=gen(), guidance=False),
             lambda: planner.sample(batch, G, generator=gen(), guidance=True),
             lambda: planner.sample(pre, G, generator=gen(), guidance=True),
         ],
-        max(3, args.repeats // 2),
+        max(1, reps // 2),
+        min(warm, 1),
         dev,
     )
     K = planner.guidance_schedule.num_guided_steps
-
-    dev_name = torch.cuda.get_device_name(dev) + ", wall time" if dev.type == "cuda" else f"cpu ({args.threads} torch thread), process CPU time"
-    print(f"device {dev_name}; config {args.config.parent.name}/{args.config.name}; B = {B} scenes x G = {G} samples; denoiser {type(planner.denoiser).__name__}")
-    print(f"{'item':<46}{'ms':>10}{'x denoiser fwd':>16}")
-    rows = [
-        ("denoiser forward, B*G rows (baseline)", t_den),
-        ("SDF build, one scene (301 x 451)", t_sdf_scene),
-        (f"SDF build, batch of {B} scenes", t_sdf_batch),
-        (f"BEV raster, one scene {tuple(raster.shape)}", t_bev),
-        ("guidance, one guided DDIM step (B*G rows)", t_guide),
-        (f"regulariser fwd+bwd, training step (B = {B})", t_reg),
+    rows += [
         ("planner.sample, no guidance", t_plain),
         (f"planner.sample, guidance on last {K} steps", t_guided),
         ("  same, SDF precomputed in extras['sdf']", t_pre),
     ]
-    for name, ms in rows:
-        print(f"{name:<46}{ms:>10.3f}{ms / t_den:>16.3f}")
-    share = (t_sdf_batch + K * t_guide) / t_plain
-    print(f"SDF + {K} guided steps as a share of the unguided planner call: {100 * share:.1f} %  (measured overhead of the guided call: {100 * (t_guided - t_plain) / t_plain:.1f} %)")
-    print(f"{K} guided steps alone (SDF precomputed): {100 * K * t_guide / t_plain:.1f} %  (measured: {100 * (t_pre - t_plain) / t_plain:.1f} %)")
+
+    names = " + ".join(Path(c).name for c in configs)
+    print(
+        f"device {clock_name(dev)}; config {names}; B = {B} scenes x G = {G} samples; denoiser {type(planner.denoiser).__name__}"
+    )
+    print(ratio_table(rows, rows[0][1], dev))
+
+    def s(t: Timing) -> float:
+        return t.seconds(dev)
+
+    share = (s(t_sdf_batch) + K * s(t_guide)) / s(t_plain)
+    print(
+        f"SDF + {K} guided steps as a share of the unguided planner call: {100 * share:.1f} %  "
+        f"(measured overhead of the guided call: {100 * (t_guided.ratio(t_plain, dev) - 1):.1f} %)"
+    )
+    print(
+        f"{K} guided steps alone (SDF precomputed): {100 * K * s(t_guide) / s(t_plain):.1f} %  "
+        f"(measured: {100 * (t_pre.ratio(t_plain, dev) - 1):.1f} %)"
+    )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

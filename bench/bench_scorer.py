@@ -14,20 +14,22 @@ process-CPU throughput; on a shared machine the CPU figure is the reliable per-c
 its figure (about 44 proposals/s per core on dense scenes, from the issue) is quoted only to
 put the absolute numbers in context.
 
-    python bench/bench_scorer.py [--quick] [--threads 1] [--batches 1,8,32,128,512]
+    python bench/bench_scorer.py [--quick] [--tiny] [--threads 1] [--batches 1,8,32,128,512]
 """
+
 from __future__ import annotations
 
 import argparse
 import math
-import time
+import sys
 
 import numpy as np
 import torch
+from _timing import measure
 
 from feax.data.scene import Scene, collate_scenes
 from feax.scoring import PDMScorer
-from feax.scoring.pdm import aggregate, normalise_progress, score_states
+from feax.scoring.pdm import score_states
 from feax.types import NUM_AGENT_STEPS, AgentType, PolygonType
 
 NAVSIM_PER_CORE = 44.0  # proposals/s per core, NAVSIM's scorer on dense scenes (issue 4; not measured here)
@@ -132,13 +134,26 @@ def dense_scene(rng: np.random.Generator, token: str) -> Scene:
     ref = np.stack([speed * tr, np.zeros_like(tr), np.zeros_like(tr)], -1).astype(np.float32)
     th = np.arange(-3, 1) * 0.5
     return Scene(
-        token=token, log_name="bench", ego_history=np.stack([speed * th, 0 * th, 0 * th], -1).astype(np.float32),
-        ego_velocity=np.array([speed, 0.0], np.float32), ego_acceleration=np.zeros(2, np.float32),
-        driving_command=np.array([0, 1, 0, 0], np.float32), expert_future=expert,
-        polygon_vertices=np.concatenate(polys).astype(np.float32), polygon_offsets=offsets,
-        polygon_types=np.array(types, np.int8), polygon_ids=np.array(ids, np.int64), route_lane_ids=np.array(route, np.int64),
-        centerline=centerline, agent_boxes=boxes, agent_valid=np.ones((NUM_AGENT_STEPS, n), bool), agent_types=atypes,
-        agent_velocity=vel, agent_ids=np.arange(1, n + 1, dtype=np.int64), reference_trajectory=ref, speed_limit=15.0,
+        token=token,
+        log_name="bench",
+        ego_history=np.stack([speed * th, 0 * th, 0 * th], -1).astype(np.float32),
+        ego_velocity=np.array([speed, 0.0], np.float32),
+        ego_acceleration=np.zeros(2, np.float32),
+        driving_command=np.array([0, 1, 0, 0], np.float32),
+        expert_future=expert,
+        polygon_vertices=np.concatenate(polys).astype(np.float32),
+        polygon_offsets=offsets,
+        polygon_types=np.array(types, np.int8),
+        polygon_ids=np.array(ids, np.int64),
+        route_lane_ids=np.array(route, np.int64),
+        centerline=centerline,
+        agent_boxes=boxes,
+        agent_valid=np.ones((NUM_AGENT_STEPS, n), bool),
+        agent_types=atypes,
+        agent_velocity=vel,
+        agent_ids=np.arange(1, n + 1, dtype=np.int64),
+        reference_trajectory=ref,
+        speed_limit=15.0,
     )
 
 
@@ -149,7 +164,7 @@ def proposals_for(scenes, rng: np.random.Generator) -> torch.Tensor:
     for s in scenes:
         e = s.expert_future.astype(np.float64)
         props = [e]
-        for k in range(K - 1):
+        for _ in range(K - 1):
             p = e.copy()
             p[:, :2] *= rng.uniform(0.5, 1.2)
             p[:, 1] += rng.uniform(-3, 3) * (t / 4.0)
@@ -167,51 +182,60 @@ def synthetic_scenes(n: int, seed: int = 0):
 
 
 # --------------------------------------------------------------------------------------------
-# Timing
+# Timing (bench/_timing.py: median wall and process-CPU seconds after a warm-up call)
 # --------------------------------------------------------------------------------------------
+WARMUP = 1  # untimed calls before each measurement (lazy matrices, allocator); 0 with --tiny
+
+
 def _time(fn, repeat: int) -> tuple[float, float]:
-    """Median wall seconds and median process CPU seconds of `repeat` calls (after a warm-up).
+    """(median wall s, median process CPU s) of `repeat` calls after WARMUP untimed ones.
 
     CPU time counts only this process's work, so it is the honest per-core figure on a machine
     shared with other jobs; wall time is what a user waits.
     """
-    fn()  # warm-up (lazy matrices, allocator)
-    walls, cpus = [], []
-    for _ in range(repeat):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        walls.append(time.perf_counter() - w)
-        cpus.append(time.process_time() - c)
-    return sorted(walls)[repeat // 2], sorted(cpus)[repeat // 2]
+    t = measure(fn, repeat, warmup=WARMUP)
+    return t.wall_s, t.cpu_s
 
 
 def run_family(name: str, scenes, batches, dtype: str, repeat: int, rng) -> None:
     scorer = PDMScorer(dtype=dtype)
     threads = torch.get_num_threads()
-    print(f"\n== {name} scenes, {dtype}, {threads} thread(s): polygons/scene {np.mean([s.num_polygons for s in scenes]):.0f}, "
-          f"vertices/polygon {np.mean([np.diff(s.polygon_offsets).mean() for s in scenes]):.1f}, agents/scene {np.mean([s.num_agents for s in scenes]):.0f}")
-    print(f"{'B':>5} {'props':>6} {'wall s':>7} {'props/s':>8} {'CPU s':>7} {'props/CPU-s':>11} {'sim %':>6} {'metrics %':>9} {'x B=1':>6} {'x NAVSIM/core':>13}")
+    print(
+        f"\n== {name} scenes, {dtype}, {threads} thread(s): polygons/scene {np.mean([s.num_polygons for s in scenes]):.0f}, "
+        f"vertices/polygon {np.mean([np.diff(s.polygon_offsets).mean() for s in scenes]):.1f}, agents/scene {np.mean([s.num_agents for s in scenes]):.0f}"
+    )
+    print(
+        f"{'B':>5} {'props':>6} {'wall s':>7} {'props/s':>8} {'CPU s':>7} {'props/CPU-s':>11} {'sim %':>6} {'metrics %':>9} {'x B=1':>6} {'x NAVSIM/core':>13}"
+    )
     base = None
     for B in batches:
         chosen = [scenes[i % len(scenes)] for i in range(B)]
         batch = collate_scenes(chosen)
         traj = proposals_for(chosen, rng)
-        reps = repeat if B >= 64 else repeat + 2
-        wall, cpu = _time(lambda: scorer.score(batch, traj), reps)
-        _, sim = _time(lambda: scorer.simulate(batch, traj), reps)
+        reps = repeat if B >= 64 or WARMUP == 0 else repeat + 2
+        wall, cpu = _time(lambda batch=batch, traj=traj: scorer.score(batch, traj), reps)
+        _, sim = _time(lambda batch=batch, traj=traj: scorer.simulate(batch, traj), reps)
         states = scorer.simulate(batch, traj)
         n = scorer.chunk_scenes  # the scorer evaluates the metrics in chunks of scenes
         chunks = [(batch.select(slice(i, i + n)), states[i : i + n]) for i in range(0, B, n)]
-        _, metrics = _time(lambda: [score_states(b, st) for b, st in chunks], reps)
+        _, metrics = _time(lambda chunks=chunks: [score_states(b, st) for b, st in chunks], reps)
         per_cpu = B * K / cpu
         base = base or per_cpu
-        print(f"{B:>5} {B * K:>6} {wall:7.3f} {B * K / wall:8.0f} {cpu:7.3f} {per_cpu:11.0f} {100 * sim / cpu:6.1f} {100 * metrics / cpu:9.1f} "
-              f"{per_cpu / base:6.1f} {per_cpu / NAVSIM_PER_CORE:13.1f}")
+        print(
+            f"{B:>5} {B * K:>6} {wall:7.3f} {B * K / wall:8.0f} {cpu:7.3f} {per_cpu:11.0f} {100 * sim / cpu:6.1f} {100 * metrics / cpu:9.1f} "
+            f"{per_cpu / base:6.1f} {per_cpu / NAVSIM_PER_CORE:13.1f}"
+        )
 
 
 def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> None:
     """CPU seconds of the scorer's parts at one batch size."""
-    from feax.scoring.pdm import collision_metrics, comfort_checks, driving_direction_compliance, ego_area_flags, raw_progress
+    from feax.scoring.pdm import (
+        collision_metrics,
+        comfort_checks,
+        driving_direction_compliance,
+        ego_area_flags,
+        raw_progress,
+    )
 
     chosen = [scenes[i % len(scenes)] for i in range(B)]
     batch = collate_scenes(chosen)
@@ -242,7 +266,7 @@ def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> N
         print(f"  {name:<42} {c:7.3f}  {100 * c / total:5.1f} %")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 gives clean per-core figures)")
     ap.add_argument("--batches", default="1,8,32,128,512")
@@ -250,13 +274,23 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-synthetic", action="store_true")
     ap.add_argument("--breakdown-only", action="store_true", help="only the per-part split at the largest batch")
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    ap.add_argument(
+        "--tiny", action="store_true", help="one scene per family, B = 1, no warm-up: a smoke run, not a measurement"
+    )
+    args = ap.parse_args(argv)
+    global WARMUP
     batches = [1, 8, 32] if args.quick else [int(b) for b in args.batches.split(",")]
+    n_dense, n_syn, WARMUP = 16, 32, 1
+    if args.tiny:
+        batches, args.repeat, n_dense, n_syn, WARMUP = [1], 1, 1, 1, 0
     rng = np.random.default_rng(0)
-    dense = [dense_scene(np.random.default_rng(i), f"dense{i}") for i in range(16)]
-    print(f"torch {torch.__version__}, K = {K} proposals per scene; NAVSIM reference: {NAVSIM_PER_CORE:.0f} proposals/s per core (quoted)")
-    syn = None if args.no_synthetic else synthetic_scenes(32)
+    dense = [dense_scene(np.random.default_rng(i), f"dense{i}") for i in range(n_dense)]
+    print(
+        f"torch {torch.__version__}, K = {K} proposals per scene; NAVSIM reference: {NAVSIM_PER_CORE:.0f} proposals/s per core (quoted)"
+    )
+    syn = None if args.no_synthetic else synthetic_scenes(n_syn)
+    # after generating: the generator sets torch's threads to 1 for its own workers
+    torch.set_num_threads(args.threads)
     if not args.breakdown_only:
         for dtype in ("float64", "float32"):
             run_family("dense", dense, batches, dtype, args.repeat, rng)
@@ -265,7 +299,8 @@ def main() -> None:
     breakdown(dense, max(batches), "float64", args.repeat)
     if syn is not None:
         breakdown(syn, max(batches), "float64", args.repeat, "synthetic")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

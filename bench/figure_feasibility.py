@@ -3,11 +3,13 @@ drivable SDF with an off-road proposal and the same proposal after the default g
 schedule (last 3 of 5 DDIM steps, the network's x0 estimate held fixed between steps), next to
 feax.viz's BEV rendering of the guided plan.
 
-    python bench/figure_feasibility.py [--out docs/figures/feasibility_guidance.png]
+    python bench/figure_feasibility.py [--out docs/figures/feasibility_guidance.png] [--tiny]
 """
+
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import cv2
@@ -15,7 +17,7 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-FIXTURE = ROOT.parent / "shared" / "data" / "pdms-conformance"
+FIXTURE = ROOT / "tests" / "fixtures" / "pdms-conformance"
 
 
 def sdf_image(sdf: np.ndarray, window, view, limit_m: float = 8.0) -> np.ndarray:
@@ -46,11 +48,14 @@ def draw_plan(img, view, poses: np.ndarray, colour) -> None:
     cv2.polylines(img, [view.to_int_pixels(poses[:, :2])], False, colour, 2, cv2.LINE_AA)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "feasibility_guidance.png")
     ap.add_argument("--cases", nargs="+", default=["curve_narrow:2", "curve_left:6"], help="token:proposal pairs")
-    args = ap.parse_args()
+    ap.add_argument("--tiny", action="store_true", help="the first case only (a smoke run)")
+    args = ap.parse_args(argv)
+    if args.tiny:
+        args.cases = args.cases[:1]
 
     from feax.data.normalizer import TrajectoryNormalizer
     from feax.data.raster import SDF_WINDOW
@@ -82,16 +87,31 @@ def main() -> None:
         draw_plan(img, view, plan[0].numpy(), (40, 40, 200))
         draw_plan(img, view, guided[0].numpy(), (40, 160, 40))
         for n, (text, colour) in enumerate(
-            [(f"{token} #{k}: drivable SDF", (0, 0, 0)), (f"proposal: min corner {before:+.2f} m", (40, 40, 200)), (f"guided: min corner {after:+.2f} m", (40, 160, 40))]
+            [
+                (f"{token} #{k}: drivable SDF", (0, 0, 0)),
+                (f"proposal: min corner {before:+.2f} m", (40, 40, 200)),
+                (f"guided: min corner {after:+.2f} m", (40, 160, 40)),
+            ]
         ):
             cv2.putText(img, text, (8, 20 + 18 * n), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
         panels.append(img)
-        panels.append(render_scene(scenes[token], guided[0].numpy(), view=view, plan_before_guidance=plan[0].numpy(), title=f"{token} #{k} (feax.viz)"))
+        panels.append(
+            render_scene(
+                scenes[token],
+                guided[0].numpy(),
+                view=view,
+                plan_before_guidance=plan[0].numpy(),
+                title=f"{token} #{k} (feax.viz)",
+            )
+        )
     h = max(p.shape[0] for p in panels)
-    panels = [cv2.copyMakeBorder(p, 0, h - p.shape[0], 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255)) for p in panels]
+    panels = [
+        cv2.copyMakeBorder(p, 0, h - p.shape[0], 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255)) for p in panels
+    ]
     save_png(args.out, tile(panels, columns=len(panels)))
     print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
