@@ -5,13 +5,13 @@ import pytest
 
 pytest.importorskip("transformers")
 pytest.importorskip("PIL")
-from PIL import Image  # noqa: E402
+from PIL import Image
 
-from feax.data.convert_common import CAMERA_CHANNELS, write_converted  # noqa: E402
-from feax.data.features import FeatureStore, FeatureStoreError  # noqa: E402
-from feax.data.vlm import FeatureCacheError, cache_features, load_vlm, scene_prompt  # noqa: E402
-from feax.testing import straight_road_scene  # noqa: E402
-from tests.data.tiny_vlm import HIDDEN, build_tiny_vlm  # noqa: E402
+from feax.data.convert_common import CAMERA_CHANNELS, write_converted
+from feax.data.features import FeatureStore, FeatureStoreError
+from feax.data.vlm import FeatureCacheError, cache_features, load_vlm, scene_prompt
+from feax.testing import straight_road_scene
+from tests.data.tiny_vlm import HIDDEN, build_tiny_vlm
 
 
 @pytest.fixture(scope="module")

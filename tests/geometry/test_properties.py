@@ -3,22 +3,20 @@ rigid-motion invariance of curvature and of the box overlap test.
 
 Every expectation is independent of the code under test: the curvature of a uniformly sampled
 circle under the estimator's central differences is known in closed form, and a rigid motion of
-the plane changes neither curvature nor whether two boxes overlap.
+the plane changes neither curvature nor whether two boxes overlap. Example budgets: the profiles
+in tests/conftest.py (HYPOTHESIS_PROFILE=thorough for a long random run).
 """
 
 import math
 
 import numpy as np
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from feax.data.convert_common import poses_to_rel, rotate, to_rel, wrap_angle
 from feax.geometry.boxes import box_corners, boxes_overlap
 from feax.geometry.curvature import curvature_profile
-
-# small example budgets: these run in the default suite on a shared 2-core machine
-PROPERTY = settings(max_examples=60, deadline=None)
 
 coordinate = st.floats(-1e3, 1e3, allow_nan=False)
 angle = st.floats(-2 * math.pi, 2 * math.pi, allow_nan=False)
@@ -31,7 +29,6 @@ def rigid(xy: np.ndarray, phi: float, tx: float, ty: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- curvature
-@PROPERTY
 @given(
     radius=st.floats(2.0, 500.0),
     step_angle=st.floats(0.01, 0.3),
@@ -59,7 +56,6 @@ def test_circle_curvature_at_interior_points_is_the_central_difference_closed_fo
     np.testing.assert_allclose(kappa[1:-1], sign / radius, rtol=0.025)
 
 
-@PROPERTY
 @given(
     speeds=st.lists(st.floats(0.5, 20.0), min_size=8, max_size=8),
     turns=st.lists(st.floats(-0.3, 0.3), min_size=8, max_size=8),
@@ -87,7 +83,6 @@ def test_curvature_is_invariant_under_rigid_motion_and_flips_sign_under_reflecti
 
 
 # ---------------------------------------------------------------------------- SE(2)
-@PROPERTY
 @given(
     points=st.lists(st.tuples(coordinate, coordinate, angle), min_size=1, max_size=10),
     origin=st.tuples(coordinate, coordinate, angle),
@@ -109,7 +104,6 @@ def test_se2_relative_frame_round_trips(points, origin):
     np.testing.assert_allclose(d_rel, d_global, atol=1e-9)
 
 
-@PROPERTY
 @given(a=st.floats(-1e4, 1e4, allow_nan=False))
 def test_wrap_angle_is_idempotent_and_keeps_the_direction(a):
     w = float(wrap_angle(a))
@@ -118,7 +112,6 @@ def test_wrap_angle_is_idempotent_and_keeps_the_direction(a):
     assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9) and math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
 
 
-@PROPERTY
 @given(
     center=st.tuples(coordinate, coordinate),
     heading=angle,
@@ -145,7 +138,9 @@ box = st.tuples(st.floats(-15.0, 15.0), st.floats(-15.0, 15.0), angle, st.floats
 
 
 def _overlap(a, b, grow: float = 0.0) -> bool:
-    t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    def t(v):
+        return torch.tensor(v, dtype=torch.float64)
+
     return bool(
         boxes_overlap(
             t(a[:2]), t(a[2]), a[3] / 2 + grow, a[4] / 2 + grow, t(b[:2]), t(b[2]), b[3] / 2 + grow, b[4] / 2 + grow
@@ -153,7 +148,6 @@ def _overlap(a, b, grow: float = 0.0) -> bool:
     )
 
 
-@PROPERTY
 @given(a=box, b=box, phi=angle, tx=coordinate, ty=coordinate)
 def test_box_overlap_is_symmetric_and_invariant_under_rigid_motion(a, b, phi, tx, ty):
     """Whether two rectangles share a point depends only on their relative pose. Pairs within
@@ -172,7 +166,6 @@ def test_box_overlap_is_symmetric_and_invariant_under_rigid_motion(a, b, phi, tx
     assert _overlap(move(a), move(b)) == expected
 
 
-@PROPERTY
 @given(a=box, b=box)
 def test_box_overlap_agrees_with_a_corner_and_edge_test(a, b):
     """Independent check: two convex rectangles intersect iff a corner of one lies in the other
@@ -188,13 +181,18 @@ def test_box_overlap_agrees_with_a_corner_and_edge_test(a, b):
 
     ca, cb = corners(a), corners(b)
 
+    def cross(u, v):
+        return u[0] * v[1] - u[1] * v[0]
+
     def inside(p, poly):
         # convex, corners in a consistent (clockwise) order: same side of every edge
-        cross = [np.cross(poly[(i + 1) % 4] - poly[i], p - poly[i]) for i in range(4)]
-        return all(c <= 0 for c in cross) or all(c >= 0 for c in cross)
+        sides = [cross(poly[(i + 1) % 4] - poly[i], p - poly[i]) for i in range(4)]
+        return all(c <= 0 for c in sides) or all(c >= 0 for c in sides)
 
     def cross_segments(p1, p2, q1, q2):
-        d = lambda a_, b_, c_: np.cross(b_ - a_, c_ - a_)  # noqa: E731
+        def d(a_, b_, c_):
+            return cross(b_ - a_, c_ - a_)
+
         return d(p1, p2, q1) * d(p1, p2, q2) < 0 and d(q1, q2, p1) * d(q1, q2, p2) < 0
 
     meets = (

@@ -6,6 +6,7 @@ Importing it registers two components, usable by short name in any feax YAML:
 - ``ProgressComfortReward`` (rewards): route progress normalised within the group, minus a
   penalty for longitudinal jerk beyond a comfort limit.
 """
+
 from feax_lanekeep.guidance import LaneCentreGuidance
 from feax_lanekeep.reward import ProgressComfortReward
 

@@ -1,4 +1,5 @@
 """Lane-centre keeping guidance: a softplus barrier on the lateral offset from the centerline."""
+
 from __future__ import annotations
 
 import torch
@@ -20,7 +21,9 @@ class LaneCentreGuidance(GuidanceOperator):
         heading_weight: weight of the heading misalignment term (1 - cos of the error).
     """
 
-    def __init__(self, weight: float = 1.0, tolerance_m: float = 0.5, beta_m: float = 0.2, heading_weight: float = 0.5) -> None:
+    def __init__(
+        self, weight: float = 1.0, tolerance_m: float = 0.5, beta_m: float = 0.2, heading_weight: float = 0.5
+    ) -> None:
         super().__init__(weight)
         self.tolerance_m = tolerance_m
         self.beta_m = beta_m

@@ -1,4 +1,5 @@
 """Progress-with-comfort reward: normalised route progress minus a jerk penalty."""
+
 from __future__ import annotations
 
 import torch
@@ -25,7 +26,9 @@ class ProgressComfortReward(Reward):
         min_progress_m: below this group maximum, progress is not normalised (m).
     """
 
-    def __init__(self, weight: float = 1.0, jerk_limit: float = 4.13, comfort_weight: float = 0.5, min_progress_m: float = 5.0) -> None:
+    def __init__(
+        self, weight: float = 1.0, jerk_limit: float = 4.13, comfort_weight: float = 0.5, min_progress_m: float = 5.0
+    ) -> None:
         super().__init__(weight)
         self.jerk_limit = jerk_limit
         self.comfort_weight = comfort_weight

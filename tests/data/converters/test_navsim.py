@@ -17,9 +17,9 @@ pytest.importorskip("pyogrio")
 pytest.importorskip("geopandas")
 pytest.importorskip("pyproj")
 
-import tests.data.converters.navsim_world as W  # noqa: E402
-from feax.data.convert_common import CAMERA_CHANNELS, read_camera_paths  # noqa: E402
-from feax.data.navsim import (  # noqa: E402
+import tests.data.converters.navsim_world as W
+from feax.data.convert_common import CAMERA_CHANNELS, read_camera_paths
+from feax.data.navsim import (
     MapLibrary,
     NavsimFormatError,
     convert_navsim,
@@ -30,8 +30,8 @@ from feax.data.navsim import (  # noqa: E402
     token_to_int64,
     windows,
 )
-from feax.data.scene import read_scenes  # noqa: E402
-from feax.types import AgentType, PolygonType  # noqa: E402
+from feax.data.scene import read_scenes
+from feax.types import AgentType, PolygonType
 
 LOG = "2021.09.09.17.18.51_veh-48_00657_00876"
 

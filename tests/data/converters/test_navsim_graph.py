@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 pytest.importorskip("shapely")
-from shapely.geometry import box  # noqa: E402
+from shapely.geometry import box
 
-from feax.data.navsim import BlockObj, LaneObj, _bfs, _remove_route_loops, dijkstra_lanes  # noqa: E402
-from feax.types import PolygonType  # noqa: E402
+from feax.data.navsim import BlockObj, LaneObj, _bfs, _remove_route_loops, dijkstra_lanes
+from feax.types import PolygonType
 
 
 def _blocks(edges, kinds=None):

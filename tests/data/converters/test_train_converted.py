@@ -8,9 +8,9 @@ import pytest
 
 pytest.importorskip("shapely")
 
-from feax.cli import main  # noqa: E402
-from tests.helpers import COMMONROAD as DATA  # noqa: E402
-from tests.helpers import CONFIGS, fit_args  # noqa: E402
+from feax.cli import main
+from tests.helpers import COMMONROAD as DATA
+from tests.helpers import CONFIGS, fit_args
 
 
 def fit(root, tmp_path, *configs, extra=()):
