@@ -93,7 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     t_sdf_batch = measure(lambda: drivable_sdf_batch(batch, SDF_WINDOW), max(1, reps // 4), min(warm, 1), dev)
     rows.append((f"SDF build, batch of {B} scenes", t_sdf_batch))
     rows.append(
-        (f"BEV raster, one scene {tuple(raster.shape)}", measure(lambda: bev_raster(scenes[-1], raster), reps, warm, dev))
+        (
+            f"BEV raster, one scene {tuple(raster.shape)}",
+            measure(lambda: bev_raster(scenes[-1], raster), reps, warm, dev),
+        )
     )
     op = DrivableAreaGuidance(trigger="always").to(dev)  # every sample guided: the worst case
     ctx = GuidanceContext(batch, torch.arange(B, device=dev).repeat_interleave(G))
