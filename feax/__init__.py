@@ -1,2 +1,3 @@
 """feax: feasibility-aware, trajectory-centric diffusion planning (FeaXDrive) on PyTorch Lightning."""
+
 __version__ = "0.1.0"

@@ -5,6 +5,7 @@ Plain subcommands live one per module in `feax.commands` (``HELP``, ``add_argume
 Entry-point plugins (and ``--plugins PATH`` / ``$FEAX_PLUGINS``) load before anything parses,
 so their classes resolve by short name in YAML.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -100,7 +101,9 @@ def _pop_global_options(argv: list[str]) -> tuple[list[str], list[str], bool]:
 
 def _run_plain(module: str, name: str, argv: list[str]) -> int:
     mod = importlib.import_module(f"feax.commands.{module}")
-    parser = argparse.ArgumentParser(prog=f"feax {name}", description=getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", None))
+    parser = argparse.ArgumentParser(
+        prog=f"feax {name}", description=getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", None)
+    )
     mod.add_arguments(parser)
     args = parser.parse_args(argv)
     return int(mod.run(args) or 0)
@@ -183,10 +186,18 @@ def _one_line(exc: BaseException) -> str:
                 f"{head}: unknown class {names[0]!r}: no imported feax component or plugin has that "
                 "name (check the spelling, load its plugin, or give the full import path)"
             )
-        lines = [ln.strip(" -") for ln in text.splitlines()[1:] if ln.strip() and not ln.strip().startswith(("Subtypes", "Given value", "Errors"))]
+        lines = [
+            ln.strip(" -")
+            for ln in text.splitlines()[1:]
+            if ln.strip() and not ln.strip().startswith(("Subtypes", "Given value", "Errors"))
+        ]
         return "; ".join([head] + lines)
     msg = str(exc).strip().replace("\n", " ")
-    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in ("SceneFormatError", "ProposalsFormatError", "RegistryError"):
+    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in (
+        "SceneFormatError",
+        "ProposalsFormatError",
+        "RegistryError",
+    ):
         return msg
     if isinstance(exc, FileNotFoundError) and not msg:
         msg = f"file not found: {exc.filename}"

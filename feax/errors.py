@@ -3,6 +3,7 @@
 Lowest layer of the package (beside `feax.types` and `feax.io`), so any module may raise it;
 `feax.cli` turns it into ``feax: error: <message>``.
 """
+
 from __future__ import annotations
 
 

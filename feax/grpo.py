@@ -7,6 +7,7 @@ behaviour-cloning regulariser. `shared/specs/feaxdrive.md` section 6 gives the d
 
 Shapes: B scenes, G chains per scene (the group), K denoising steps of a chain.
 """
+
 from __future__ import annotations
 
 from typing import Literal
@@ -62,7 +63,9 @@ def group_advantages(
     return adv.to(rewards.dtype)
 
 
-def step_weights(num_steps: int, gamma: float = 0.6, device: torch.device | None = None, dtype: torch.dtype = torch.float32) -> Tensor:
+def step_weights(
+    num_steps: int, gamma: float = 0.6, device: torch.device | None = None, dtype: torch.dtype = torch.float32
+) -> Tensor:
     """Denoising-step weights w_k = gamma^(K - 1 - k), k = 0 .. K - 1 (the last, cleanest step has 1).
 
     Args:
@@ -156,7 +159,9 @@ def bc_loss(teacher_log_probs: Tensor, step_reduction: StepReduction = "sum") ->
     return -_reduce_steps(teacher_log_probs, step_reduction).mean()
 
 
-def kl_penalty(log_probs: Tensor, ref_log_probs: Tensor, weights: Tensor | None = None, step_reduction: StepReduction = "sum") -> Tensor:
+def kl_penalty(
+    log_probs: Tensor, ref_log_probs: Tensor, weights: Tensor | None = None, step_reduction: StepReduction = "sum"
+) -> Tensor:
     """KL(pi_theta || pi_ref) on the policy's own samples, per step, with the k3 estimator.
 
     k3 = exp(l_ref - l) - (l_ref - l) - 1 >= 0, unbiased for the KL of samples drawn from pi_theta

@@ -5,6 +5,7 @@ A reader never sees a half-written file, and an interrupted write leaves the old
 (and no temporary behind). Checkpoints are read with ``torch.load(weights_only=True)`` only:
 loading one never executes pickled code.
 """
+
 from __future__ import annotations
 
 import os
@@ -21,7 +22,12 @@ import torch
 # weights-only unpickler allows anyway): paths in hyperparameters (e.g. a datamodule root given
 # as a Path). Registered for torch.load as a whole, so Lightning's own `ckpt_path` loads (which
 # are weights-only by default) accept them too.
-CHECKPOINT_SAFE_GLOBALS: list[Any] = [pathlib.PosixPath, pathlib.WindowsPath, pathlib.PurePosixPath, pathlib.PureWindowsPath]
+CHECKPOINT_SAFE_GLOBALS: list[Any] = [
+    pathlib.PosixPath,
+    pathlib.WindowsPath,
+    pathlib.PurePosixPath,
+    pathlib.PureWindowsPath,
+]
 torch.serialization.add_safe_globals(CHECKPOINT_SAFE_GLOBALS)
 
 
@@ -40,8 +46,12 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
         with torch.serialization.safe_globals(CHECKPOINT_SAFE_GLOBALS):
             ckpt = torch.load(p, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        detail = next((ln.strip() for ln in str(exc).splitlines() if "Unsupported global" in ln), str(exc).splitlines()[0])
-        raise ValueError(f"{p}: cannot be loaded as weights only ({detail}); feax loads no checkpoint that would run pickled code") from None
+        detail = next(
+            (ln.strip() for ln in str(exc).splitlines() if "Unsupported global" in ln), str(exc).splitlines()[0]
+        )
+        raise ValueError(
+            f"{p}: cannot be loaded as weights only ({detail}); feax loads no checkpoint that would run pickled code"
+        ) from None
     if not isinstance(ckpt, dict):
         raise ValueError(f"{p}: not a checkpoint (a {type(ckpt).__name__}, expected a dict)")
     return ckpt

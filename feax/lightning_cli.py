@@ -1,4 +1,5 @@
 """FeaxCLI: the LightningCLI behind ``feax fit|validate|test|predict``."""
+
 from __future__ import annotations
 
 from lightning.pytorch import LightningDataModule, LightningModule

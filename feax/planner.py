@@ -6,11 +6,11 @@ in metres on the last K steps, and hands it to the sampler, which re-derives eps
 same loop serves `sample` (evaluation), `rollout` (GRPO: the stored chain with per-step
 log-probs) and `chain_log_prob` (the log-probability of a given chain under the current weights).
 """
+
 from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, fields
-from typing import Literal, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -114,10 +114,12 @@ class DiffusionPlanner(nn.Module):
                 f"guidance_schedule.num_guided_steps is {guidance_schedule.num_guided_steps} but there are only {len(ts)} inference steps"
             )
         if getattr(denoiser, "ego_dim", EGO_DIM) != EGO_DIM:
-            raise ValueError(f"the denoiser's ego_dim is {denoiser.ego_dim} but the planner's ego-status vector has {EGO_DIM} features")
+            raise ValueError(
+                f"the denoiser's ego_dim is {denoiser.ego_dim} but the planner's ego-status vector has {EGO_DIM} features"
+            )
         self.denoiser = denoiser
         self.encoders = nn.ModuleList(encoders or [])
-        token_dim = int(getattr(denoiser, "token_dim"))
+        token_dim = int(denoiser.token_dim)
         self.token_projections = nn.ModuleList(
             nn.Identity() if e.out_dim == token_dim else nn.Linear(e.out_dim, token_dim) for e in self.encoders
         )
@@ -158,7 +160,9 @@ class DiffusionPlanner(nn.Module):
             masks.append(m if m is not None else torch.ones(tk.shape[:2], dtype=torch.bool, device=tk.device))
         return torch.cat(toks, 1), (torch.cat(masks, 1) if any_mask else None)
 
-    def predict(self, x_t: Tensor, t: Tensor, tokens: Tensor, ego: Tensor, mask: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+    def predict(
+        self, x_t: Tensor, t: Tensor, tokens: Tensor, ego: Tensor, mask: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """One network call and both derived estimates.
 
         Args:
@@ -384,7 +388,9 @@ class DiffusionPlanner(nn.Module):
         """
         B, G = chain.shape[:2]
         if chain.shape[2] != len(self.inference_timesteps) + 1:
-            raise ValueError(f"chain has {chain.shape[2]} states but the planner takes {len(self.inference_timesteps)} steps (needs K + 1)")
+            raise ValueError(
+                f"chain has {chain.shape[2]} states but the planner takes {len(self.inference_timesteps)} steps (needs K + 1)"
+            )
         return self._loop(batch, G, noise=None, generator=None, eta=eta, guide=guidance, chain=chain)["log_probs"]
 
     def fit_normalizer(self, stats: object) -> None:

@@ -5,6 +5,7 @@ names through imported subclasses, so all a registry adds is listing, programmat
 and the contract tests parametrised over each kind. External packages declare
 ``[project.entry-points."feax.plugins"]``; :func:`load_plugins` imports them once.
 """
+
 from __future__ import annotations
 
 import fnmatch

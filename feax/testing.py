@@ -1,4 +1,5 @@
 """Hand-built scenes with known geometry, for tests, examples and benchmarks."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -91,7 +92,9 @@ def straight_road_scene(
         agent_boxes=boxes,
         agent_valid=np.ones((NUM_AGENT_STEPS, n), bool),
         agent_types=np.array([a.type for a in agents], np.int8),
-        agent_velocity=np.array([[a.speed * np.cos(a.heading), a.speed * np.sin(a.heading)] for a in agents], np.float32).reshape(n, 2),
+        agent_velocity=np.array(
+            [[a.speed * np.cos(a.heading), a.speed * np.sin(a.heading)] for a in agents], np.float32
+        ).reshape(n, 2),
         agent_ids=np.array([a.track_id or k + 1 for k, a in enumerate(agents)], np.int64),
         reference_trajectory=ref,
         speed_limit=15.0,

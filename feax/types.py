@@ -12,6 +12,7 @@ Shape letters used across feax (each means one thing everywhere):
 
 All geometry is in the t0 ego rear-axle frame: metres, radians, seconds.
 """
+
 from __future__ import annotations
 
 import dataclasses

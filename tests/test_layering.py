@@ -12,6 +12,7 @@ The layers, lowest first (README "Layout"):
 The test reads the source (AST), so it sees every import, top-level, inside functions and under
 ``TYPE_CHECKING``, without importing anything.
 """
+
 from __future__ import annotations
 
 import ast
@@ -178,7 +179,9 @@ def test_function_level_imports_give_a_reason():
         for _, line, inside, text in GRAPH[m]
         if inside and not REASON.search(text)
     ]
-    assert not bad, "imports inside functions need a reason comment (# optional: <package> / # startup):\n" + "\n".join(sorted(set(bad)))
+    assert not bad, "imports inside functions need a reason comment (# optional: <package> / # startup):\n" + "\n".join(
+        sorted(set(bad))
+    )
 
 
 def test_the_checker_sees_what_it_should():

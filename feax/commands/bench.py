@@ -1,4 +1,5 @@
 """`feax bench latency`: per-component inference latency of a planner (the paper's latency figure)."""
+
 from __future__ import annotations
 
 import argparse
@@ -32,8 +33,15 @@ PAPER_MS = {"planner total": 82.96, "SDF build": 16.03, "guidance (all guided st
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
-    p = sub.add_parser("latency", help="per-component latency of the planner and scorer", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", action="append", required=True, help="LightningCLI config(s) of the model (e.g. configs/il.yaml)")
+    p = sub.add_parser(
+        "latency",
+        help="per-component latency of the planner and scorer",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--config", action="append", required=True, help="LightningCLI config(s) of the model (e.g. configs/il.yaml)"
+    )
     p.add_argument("--ckpt", help="checkpoint to load (timings barely depend on the weights)")
     p.add_argument("--scenes", nargs="+", help="scene files or folders (default: the config's test split)")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64], help="batch sizes (default 1 64)")
@@ -41,7 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=int, default=1, help="untimed runs first (default 1)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu; e.g. cuda)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
-    p.add_argument("--out", default="latency.json", help="JSON output (default latency.json); the Markdown table goes next to it")
+    p.add_argument(
+        "--out", default="latency.json", help="JSON output (default latency.json); the Markdown table goes next to it"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
         raise FeaxError("--repeats must be >= 1, --warmup >= 0 and every batch size >= 1")
     if args.threads:
         torch.set_num_threads(args.threads)
-    report = latency_report(args.config, args.ckpt, args.scenes, args.batch_sizes, args.repeats, args.warmup, args.device)
+    report = latency_report(
+        args.config, args.ckpt, args.scenes, args.batch_sizes, args.repeats, args.warmup, args.device
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -94,9 +106,9 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
 
     from feax import evaluation as ev  # startup
     from feax.data.batch import collate_scenes  # startup
-    from feax.geometry.sdf import drivable_sdf_batch  # startup
     from feax.data.scene import load_scenes  # startup
     from feax.errors import FeaxError  # startup
+    from feax.geometry.sdf import drivable_sdf_batch  # startup
     from feax.guidance.base import GuidanceContext  # startup
     from feax.scoring.pdm import PDMScorer  # startup
 
@@ -154,7 +166,11 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
         rows["scorer"] = measure(lambda: scorer.score(batch, plan), repeats, warmup)
         total = rows["planner total"]
         results[str(B)] = {
-            name: {"ms_per_call": ms, "ms_per_scene": ms / B, "share_of_planner": ms / total if name != "scorer" else None}
+            name: {
+                "ms_per_call": ms,
+                "ms_per_scene": ms / B,
+                "share_of_planner": ms / total if name != "scorer" else None,
+            }
             for name, ms in rows.items()
         }
     return {
@@ -176,7 +192,12 @@ def latency_markdown(report: dict) -> str:
     """The report as a Markdown table: ms per scene per batch size, and the share of the planner."""
     sizes = list(report["batch_sizes"])
     names = list(next(iter(report["batch_sizes"].values())))
-    head = ["component"] + [f"batch {b}: ms/scene" for b in sizes] + [f"batch {b}: % of planner" for b in sizes] + ["paper (GPU, ms)"]
+    head = (
+        ["component"]
+        + [f"batch {b}: ms/scene" for b in sizes]
+        + [f"batch {b}: % of planner" for b in sizes]
+        + ["paper (GPU, ms)"]
+    )
     lines = [
         f"# Latency on {report['device']} ({report['torch_threads']} threads), {report['inference_steps']} DDIM steps, "
         f"{report['guided_steps']} guided; median of {report['repeats']}",
@@ -187,8 +208,17 @@ def latency_markdown(report: dict) -> str:
     for n in names:
         cells = [n]
         cells += [f"{report['batch_sizes'][b][n]['ms_per_scene']:.3f}" for b in sizes]
-        cells += ["" if report["batch_sizes"][b][n]["share_of_planner"] is None else f"{100 * report['batch_sizes'][b][n]['share_of_planner']:.1f}" for b in sizes]
+        cells += [
+            ""
+            if report["batch_sizes"][b][n]["share_of_planner"] is None
+            else f"{100 * report['batch_sizes'][b][n]['share_of_planner']:.1f}"
+            for b in sizes
+        ]
         cells.append(f"{PAPER_MS[n]:.2f}" if n in PAPER_MS else "")
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Per-call times are in the JSON (`ms_per_call`). The denoiser and guidance totals are the single-step time times the number of steps.", ""]
+    lines += [
+        "",
+        "Per-call times are in the JSON (`ms_per_call`). The denoiser and guidance totals are the single-step time times the number of steps.",
+        "",
+    ]
     return "\n".join(lines)

@@ -1,4 +1,5 @@
 """`feax compare RUN...`: several evaluation runs side by side in one Markdown table (the ablation table)."""
+
 from __future__ import annotations
 
 import argparse
@@ -49,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
 
         folder = Path(args.plots)
         subs = {n: s["scores"] for n, s in zip(names, summaries)}
-        buckets = {n: {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]} for n, s in zip(names, summaries)}
+        buckets = {
+            n: {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]} for n, s in zip(names, summaries)
+        }
         print(f"wrote {viz.save_png(folder / 'subscores.png', viz.plot_subscores(subs))}")
         print(f"wrote {viz.save_png(folder / 'speed_buckets.png', viz.plot_speed_buckets(buckets))}")
     return 0

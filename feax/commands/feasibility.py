@@ -5,6 +5,7 @@ drivable_violation, min_corner_sdf_m``. Curvature comes from the shared estimato
 default settings on the 8 planned poses; the drivable violation from the exact polygon test
 of the 8 footprints; the minimum corner distance from the drivable SDF (paper window, 0.2 m).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,8 +19,16 @@ COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "dri
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenes", required=True, nargs="+", type=Path, help="scene files / shards / folders holding every token of the proposals")
-    parser.add_argument("--proposals", required=True, type=Path, help="proposals .npz: tokens (S,), trajectories (S, K, 8, 3)")
+    parser.add_argument(
+        "--scenes",
+        required=True,
+        nargs="+",
+        type=Path,
+        help="scene files / shards / folders holding every token of the proposals",
+    )
+    parser.add_argument(
+        "--proposals", required=True, type=Path, help="proposals .npz: tokens (S,), trajectories (S, K, 8, 3)"
+    )
     parser.add_argument("--out", required=True, type=Path, help="output CSV")
     parser.add_argument("--batch-size", type=int, default=32, help="scenes per batch (default: %(default)s)")
 
@@ -38,10 +47,13 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
     import torch  # startup
 
     from feax.data.batch import collate_scenes  # startup
-    from feax.geometry.sdf import SDF_WINDOW, drivable_sdf_batch  # startup
     from feax.geometry.boxes import ego_footprint  # startup
     from feax.geometry.curvature import curvature_profile  # startup
-    from feax.geometry.sdf import sample_grid_per_item  # startup
+    from feax.geometry.sdf import (  # startup
+        SDF_WINDOW,
+        drivable_sdf_batch,
+        sample_grid_per_item,  # startup
+    )
     from feax.metrics.violations import drivable_violation  # startup
 
     rows = []
@@ -54,11 +66,15 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
         drv = drivable_violation(traj, batch)
         corners = ego_footprint(traj).reshape(b * K, H * 4, 2)
         index = torch.arange(b).repeat_interleave(K)
-        sdf = sample_grid_per_item(drivable_sdf_batch(batch, SDF_WINDOW), corners, index, SDF_WINDOW).amin(-1).view(b, K)
+        sdf = (
+            sample_grid_per_item(drivable_sdf_batch(batch, SDF_WINDOW), corners, index, SDF_WINDOW).amin(-1).view(b, K)
+        )
         kmax = prof.max_abs_kappa
         for i, scene in enumerate(chunk):
             for k in range(K):
-                rows.append((scene.token, k, float(kmax[i, k]), int(prof.violation[i, k]), int(drv[i, k]), float(sdf[i, k])))
+                rows.append(
+                    (scene.token, k, float(kmax[i, k]), int(prof.violation[i, k]), int(drv[i, k]), float(sdf[i, k]))
+                )
     return rows
 
 
@@ -86,17 +102,23 @@ def run(args: argparse.Namespace) -> int:
     missing = [t for t in tokens if t not in found]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise FeaxError(f"proposals file {args.proposals}: token {missing[0]!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}")
+        raise FeaxError(
+            f"proposals file {args.proposals}: token {missing[0]!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}"
+        )
     ordered = [found[t] for t in tokens]
     rows = feasibility_rows(ordered, traj, args.batch_size)
     write_csv(args.out, rows)
     n = len(rows)
     curv = sum(r[3] for r in rows)
     drv = sum(r[4] for r in rows)
-    print(f"{n} proposals of {len(tokens)} scenes: curvature violations {curv} ({100 * curv / max(n, 1):.2f} %), drivable-area violations {drv} ({100 * drv / max(n, 1):.2f} %) -> {args.out}")
+    print(
+        f"{n} proposals of {len(tokens)} scenes: curvature violations {curv} ({100 * curv / max(n, 1):.2f} %), drivable-area violations {drv} ({100 * drv / max(n, 1):.2f} %) -> {args.out}"
+    )
     # the paper's split by t0 ego speed
     speed = {s.token: float((s.ego_velocity.astype(float) ** 2).sum() ** 0.5) for s in ordered}
     for name, keep in (("0-2 m/s", lambda v: v < 2.0), (">=2 m/s", lambda v: v >= 2.0)):
         sel = [r for r in rows if keep(speed[r[0]])]
-        print(f"  t0 speed {name:<8} {len(sel):6d} proposals, curvature violations {sum(r[3] for r in sel)}, drivable-area violations {sum(r[4] for r in sel)}")
+        print(
+            f"  t0 speed {name:<8} {len(sel):6d} proposals, curvature violations {sum(r[3] for r in sel)}, drivable-area violations {sum(r[4] for r in sel)}"
+        )
     return 0

@@ -1,4 +1,5 @@
 """`feax generate`: write the synthetic benchmark (splits of shards, manifest, stats, report)."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,21 +15,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         DEFAULT_SIZES,
     )
 
-    parser.add_argument("--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)")
+    parser.add_argument(
+        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)"
+    )
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
     parser.add_argument("--val", type=int, default=DEFAULT_SIZES["val"], help="validation scenes (default %(default)s)")
     parser.add_argument("--test", type=int, default=DEFAULT_SIZES["test"], help="test scenes (default %(default)s)")
-    parser.add_argument("--test-hard", type=int, default=DEFAULT_SIZES["test-hard"], dest="test_hard",
-                        help="held-out hard scenes: tighter turns, narrower lanes, denser traffic (default %(default)s)")
+    parser.add_argument(
+        "--test-hard",
+        type=int,
+        default=DEFAULT_SIZES["test-hard"],
+        dest="test_hard",
+        help="held-out hard scenes: tighter turns, narrower lanes, denser traffic (default %(default)s)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="master seed: same seed, same bytes (default %(default)s)")
     parser.add_argument("--shard-size", type=int, default=250, help="scenes per shard file (default %(default)s)")
     parser.add_argument("--workers", type=int, default=None, help="worker processes (default: all CPUs)")
-    parser.add_argument("--reference-splits", default=",".join(DEFAULT_REFERENCE_SPLITS),
-                        help="comma-separated splits that get the PDM-Closed reference at generation, or 'none' / 'all' "
-                        "(default %(default)s; ~0.3 s per scene per core)")
-    parser.add_argument("--report", action="store_true", help="write and print the dataset report (distributions, BEV PNGs)")
-    parser.add_argument("--report-splits", default="train,test,test-hard", help="splits the report covers (default %(default)s)")
-    parser.add_argument("--pictures", type=int, default=3, help="BEV pictures per scene type in the report (default %(default)s)")
+    parser.add_argument(
+        "--reference-splits",
+        default=",".join(DEFAULT_REFERENCE_SPLITS),
+        help="comma-separated splits that get the PDM-Closed reference at generation, or 'none' / 'all' "
+        "(default %(default)s; ~0.3 s per scene per core)",
+    )
+    parser.add_argument(
+        "--report", action="store_true", help="write and print the dataset report (distributions, BEV PNGs)"
+    )
+    parser.add_argument(
+        "--report-splits", default="train,test,test-hard", help="splits the report covers (default %(default)s)"
+    )
+    parser.add_argument(
+        "--pictures", type=int, default=3, help="BEV pictures per scene type in the report (default %(default)s)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -50,15 +67,26 @@ def run(args: argparse.Namespace) -> int:
         print(f"feax generate: --shard-size must be >= 1, got {args.shard_size}")
         return 2
     spec = args.reference_splits.strip().lower()
-    ref = [] if spec in ("", "none") else (list(SPLITS) if spec == "all" else [s.strip() for s in args.reference_splits.split(",") if s.strip()])
+    ref = (
+        []
+        if spec in ("", "none")
+        else (list(SPLITS) if spec == "all" else [s.strip() for s in args.reference_splits.split(",") if s.strip()])
+    )
     unknown = [s for s in ref if s not in SPLITS]
     if unknown:
         print(f"feax generate: --reference-splits: unknown split(s) {unknown}; splits are {', '.join(SPLITS)}")
         return 2
     t0 = time.perf_counter()
     try:
-        man = generate_dataset(out, sizes, seed=args.seed, shard_size=args.shard_size, workers=args.workers,
-                               progress=not args.no_progress, reference_splits=ref)
+        man = generate_dataset(
+            out,
+            sizes,
+            seed=args.seed,
+            shard_size=args.shard_size,
+            workers=args.workers,
+            progress=not args.no_progress,
+            reference_splits=ref,
+        )
     except DatasetIntegrityError as exc:
         print(f"feax generate: {exc}")
         return 1
@@ -66,8 +94,10 @@ def run(args: argparse.Namespace) -> int:
     counts = man.counts()
     rej = rejection_summary(man)
     print(f"wrote {out}: " + ", ".join(f"{s} {counts.get(s, 0)}" for s in man.planned) + f" scenes in {dt:.1f} s")
-    print(f"rejected drafts: {rej['rejected']} of {rej['drafts']} ({rej['rate_percent']:.1f} %): "
-          + (", ".join(f"{k} {v}" for k, v in sorted(rej["reasons"].items())) or "none"))
+    print(
+        f"rejected drafts: {rej['rejected']} of {rej['drafts']} ({rej['rate_percent']:.1f} %): "
+        + (", ".join(f"{k} {v}" for k, v in sorted(rej["reasons"].items())) or "none")
+    )
     if args.report:
         from feax.data.scene import read_scenes  # startup
         from feax.data.synthetic.report import build_report, format_report  # startup
@@ -76,7 +106,12 @@ def run(args: argparse.Namespace) -> int:
             if split not in man.shards or not man.shards[split]:
                 continue
             scenes = [sc for e in man.shards[split] for sc in read_scenes(out / e.file)]
-            rep = build_report(scenes, out / "report" / split, pictures_per_type=args.pictures, rejections=rejection_summary(man, split))
+            rep = build_report(
+                scenes,
+                out / "report" / split,
+                pictures_per_type=args.pictures,
+                rejections=rejection_summary(man, split),
+            )
             print()
             print(format_report(rep).replace("# Dataset report", f"# Dataset report: {split}"))
             print(f"(pictures and report.json in {out / 'report' / split})")

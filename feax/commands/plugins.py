@@ -1,4 +1,5 @@
 """`feax plugins list [KIND]`: every registered component with its module and docstring."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """`feax reference DIR`: fill the PDM-Closed `reference_trajectory` into scene files (the metric-cache step)."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """`feax render`: BEV pictures of chosen or worst scenes with their plans, and the evaluation plots."""
+
 from __future__ import annotations
 
 import argparse
@@ -61,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
     if run_dir is not None and not run_dir.is_dir():
         raise FeaxError(f"--run {run_dir}: not a folder")
     proposals = args.proposals or (str(run_dir / "plans.npz") if run_dir else None)
-    results = args.results or (str(run_dir / "results.csv") if run_dir and (run_dir / "results.csv").is_file() else None)
+    results = args.results or (
+        str(run_dir / "results.csv") if run_dir and (run_dir / "results.csv").is_file() else None
+    )
     if args.ckpt is None and proposals is None:
         raise FeaxError("give --run, --proposals, or --ckpt with --config")
 
@@ -113,14 +116,19 @@ def run(args: argparse.Namespace) -> int:
             out = ev.planner_intermediates(planner, batch, seed, guidance)
             for b, t in enumerate(toks):
                 plans[t] = out["plan"][b].numpy()
-                inter[t] = {"plan_before_guidance": out["plan_before_guidance"][b].numpy(), "x0_steps": out["x0_steps"][b].numpy()}
+                inter[t] = {
+                    "plan_before_guidance": out["plan_before_guidance"][b].numpy(),
+                    "x0_steps": out["x0_steps"][b].numpy(),
+                }
     view = viz.BEVView(pixels_per_metre=args.pixels_per_metre)
     out_dir = Path(args.out)
     images = []
     for k, t in enumerate(chosen):
         row = by_token.get(t)
         info = ev._caption(row) if row else None
-        img = viz.render_scene(scenes[t], plans.get(t), view=view, info=info, show_expert=not args.no_expert, **inter.get(t, {}))
+        img = viz.render_scene(
+            scenes[t], plans.get(t), view=view, info=info, show_expert=not args.no_expert, **inter.get(t, {})
+        )
         path = viz.save_png(out_dir / f"{k:02d}_{ev._safe(t)}.png", img)
         images.append(img)
         print(f"wrote {path}")

@@ -1,4 +1,5 @@
 """`feax score`: score a proposals file (any planner) with the batched NAVSIM v1 PDM scorer."""
+
 from __future__ import annotations
 
 import argparse
@@ -21,11 +22,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", required=True, nargs="+", help="scene .npz files / shards / folders")
     parser.add_argument("--proposals", default=None, help="proposals .npz (tokens, trajectories)")
     parser.add_argument("--out", required=True, help="output CSV path")
-    parser.add_argument("--expert", action="store_true", help="also score each scene's expert_future (proposal 'expert')")
-    parser.add_argument("--pdm-closed", action="store_true", help="also score the PDM-Closed reference itself (proposal 'pdm_closed')")
+    parser.add_argument(
+        "--expert", action="store_true", help="also score each scene's expert_future (proposal 'expert')"
+    )
+    parser.add_argument(
+        "--pdm-closed", action="store_true", help="also score the PDM-Closed reference itself (proposal 'pdm_closed')"
+    )
     parser.add_argument("--batch-size", type=int, default=64, help="scenes per scoring batch (default 64)")
     parser.add_argument("--dtype", choices=("float64", "float32"), default="float64")
-    parser.add_argument("--nan-policy", choices=("raise", "fail"), default="raise", help="non-finite proposals: error (default) or score 0")
+    parser.add_argument(
+        "--nan-policy",
+        choices=("raise", "fail"),
+        default="raise",
+        help="non-finite proposals: error (default) or score 0",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
 
 
@@ -77,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
     scorer = PDMScorer(dtype=args.dtype, nan_policy=args.nan_policy)
     rows: list[dict] = []
     failed = 0
-    for start in tqdm(range(0, len(tokens), args.batch_size), desc="score", unit="batch", disable=not sys.stderr.isatty()):
+    for start in tqdm(
+        range(0, len(tokens), args.batch_size), desc="score", unit="batch", disable=not sys.stderr.isatty()
+    ):
         toks = tokens[start : start + args.batch_size]
         batch = collate_scenes([scenes[t] for t in toks])
         ref = scorer.reference_poses(batch)

@@ -1,4 +1,5 @@
 """`feax validate PATH...`: check scene files, shards and folders of them against the format."""
+
 from __future__ import annotations
 
 import argparse

@@ -5,6 +5,7 @@ largest ring by repeating their first vertex, the centerline by repeating its la
 agents and route ids by zeros with masks. ``uncollate(collate_scenes(s))`` gives back the
 scenes' arrays (float32, the format's dtypes).
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -123,6 +124,7 @@ def uncollate(batch: SceneBatch) -> list[Scene]:
         >>> bool(np.array_equal(back.polygon_vertices, s.polygon_vertices)), back.num_agents == s.num_agents
         (True, True)
     """
+
     def np_(t: torch.Tensor) -> np.ndarray:
         return t.detach().cpu().numpy()
 

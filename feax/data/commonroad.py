@@ -1,4 +1,5 @@
 """Old path of `feax.data.converters.commonroad` (kept so that existing imports keep working)."""
+
 from feax.data.converters.commonroad.convert import (  # noqa: F401
     _chain,
     _MapIndex,

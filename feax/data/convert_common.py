@@ -2,6 +2,7 @@
 
 The SE(2) helpers it held are `feax.geometry.se2`'s numpy twins, under their old names here.
 """
+
 from feax.data.converters.common import (  # noqa: F401
     CAMERA_CHANNELS,
     CAMERA_KEY,

@@ -5,6 +5,7 @@ optionally a ``manifest.json`` with checksums and a ``stats.json``). With ``gene
 no dataset at the root, it generates the embedded synthetic benchmark there first
 (`feax.data.synthetic`), so ``feax fit --config configs/il.yaml`` works on a fresh machine.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -291,7 +292,14 @@ class SceneDataModule(pl.LightningDataModule):
                 )
             refs = DEFAULT_REFERENCE_SPLITS if self.reference_splits is None else self.reference_splits
             sizes = {k: v for k, v in self.sizes.items() if v > 0}
-            generate_dataset(self.root, sizes, seed=self.seed, shard_size=self.shard_size, progress=True, reference_splits=[r for r in refs if r in sizes])
+            generate_dataset(
+                self.root,
+                sizes,
+                seed=self.seed,
+                shard_size=self.shard_size,
+                progress=True,
+                reference_splits=[r for r in refs if r in sizes],
+            )
         if read_stats(self.root) is None:
             self._compute_stats()
 

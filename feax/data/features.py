@@ -15,6 +15,7 @@ Writes are atomic (temporary file, then rename; shard first, index second) and r
 writer re-opened on the same folder keeps every token already in a shard, so a killed run that
 is started again only computes the tokens it has not yet flushed.
 """
+
 from __future__ import annotations
 
 import json
@@ -82,7 +83,9 @@ def _load_index(root: Path) -> dict | None:
     if not isinstance(index, dict) or index.get("format") != STORE_FORMAT:
         raise FeatureStoreError(f"{path} is not a feax feature store index (key 'format' must be {STORE_FORMAT!r})")
     if int(index.get("version", -1)) != STORE_VERSION:
-        raise FeatureStoreError(f"{path}: feature store version {index.get('version')!r} is not supported (expected {STORE_VERSION})")
+        raise FeatureStoreError(
+            f"{path}: feature store version {index.get('version')!r} is not supported (expected {STORE_VERSION})"
+        )
     for key in ("width", "dtype", "shards"):
         if key not in index:
             raise FeatureStoreError(f"{path}: missing key {key!r}")
@@ -101,7 +104,14 @@ def _reconcile(root: Path, index: dict | None) -> dict | None:
     if index is None and not names:
         return None
     if index is None:
-        index = {"format": STORE_FORMAT, "version": STORE_VERSION, "width": None, "dtype": None, "metadata": {}, "shards": {}}
+        index = {
+            "format": STORE_FORMAT,
+            "version": STORE_VERSION,
+            "width": None,
+            "dtype": None,
+            "metadata": {},
+            "shards": {},
+        }
     shards = {n: t for n, t in index["shards"].items() if n in names}
     for name in names:
         if name in shards:
@@ -148,16 +158,22 @@ class FeatureStore:
     def __init__(self, root: str | os.PathLike) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
-            raise FeatureStoreError(f"feature store folder {self.root} does not exist (build it with `feax cache-features`)")
+            raise FeatureStoreError(
+                f"feature store folder {self.root} does not exist (build it with `feax cache-features`)"
+            )
         index = _reconcile(self.root, _load_index(self.root))
         if index is None:
-            raise FeatureStoreError(f"{self.root} holds no feature store ({INDEX_NAME} and {SHARD_PREFIX}*{SHARD_SUFFIX} are missing)")
+            raise FeatureStoreError(
+                f"{self.root} holds no feature store ({INDEX_NAME} and {SHARD_PREFIX}*{SHARD_SUFFIX} are missing)"
+            )
         self._index = index
         self._where: dict[str, str] = {}
         for shard, toks in index["shards"].items():
             for t in toks:
                 if t in self._where:
-                    raise FeatureStoreError(f"feature store {self.root}: token {t} is in both {self._where[t]} and {shard}")
+                    raise FeatureStoreError(
+                        f"feature store {self.root}: token {t} is in both {self._where[t]} and {shard}"
+                    )
                 self._where[t] = shard
         self._handles: dict[str, object] = {}
         self._pid = os.getpid()
@@ -265,14 +281,25 @@ class FeatureStoreWriter:
         meta = {str(k): str(v) for k, v in (metadata or {}).items()}
         index = _reconcile(self.root, _load_index(self.root))
         if index is None:
-            index = {"format": STORE_FORMAT, "version": STORE_VERSION, "width": width, "dtype": dtype, "metadata": meta, "shards": {}}
+            index = {
+                "format": STORE_FORMAT,
+                "version": STORE_VERSION,
+                "width": width,
+                "dtype": dtype,
+                "metadata": meta,
+                "shards": {},
+            }
         else:
             if index["dtype"] is None:
                 index["dtype"] = dtype
             if index["dtype"] != dtype:
-                raise FeatureStoreError(f"feature store {self.root} holds {index['dtype']} features; cannot resume it with dtype {dtype}")
+                raise FeatureStoreError(
+                    f"feature store {self.root} holds {index['dtype']} features; cannot resume it with dtype {dtype}"
+                )
             if width is not None and index["width"] not in (None, width):
-                raise FeatureStoreError(f"feature store {self.root} holds width {index['width']}; cannot resume it with width {width}")
+                raise FeatureStoreError(
+                    f"feature store {self.root} holds width {index['width']}; cannot resume it with width {width}"
+                )
             if meta and index.get("metadata") and index["metadata"] != meta:
                 diff = sorted(k for k in set(meta) | set(index["metadata"]) if meta.get(k) != index["metadata"].get(k))
                 raise FeatureStoreError(
@@ -284,7 +311,11 @@ class FeatureStoreWriter:
         self._index = index
         self._done: set[str] = {t for toks in index["shards"].values() for t in toks}
         self._buffer: dict[str, np.ndarray] = {}
-        used = [int(n[len(SHARD_PREFIX) : -len(SHARD_SUFFIX)]) for n in _shard_names(self.root) if n[len(SHARD_PREFIX) : -len(SHARD_SUFFIX)].isdigit()]
+        used = [
+            int(n[len(SHARD_PREFIX) : -len(SHARD_SUFFIX)])
+            for n in _shard_names(self.root)
+            if n[len(SHARD_PREFIX) : -len(SHARD_SUFFIX)].isdigit()
+        ]
         self._next_shard = max(used, default=-1) + 1
         self._write_index()
 
@@ -310,7 +341,9 @@ class FeatureStoreWriter:
         if self._index["width"] is None:
             self._index["width"] = int(x.shape[1])
         if x.shape[1] != self._index["width"]:
-            raise FeatureStoreError(f"features of token {token!r} have width {x.shape[1]}; the store holds width {self._index['width']}")
+            raise FeatureStoreError(
+                f"features of token {token!r} have width {x.shape[1]}; the store holds width {self._index['width']}"
+            )
         if not np.isfinite(x).all():
             raise FeatureStoreError(f"features of token {token!r} contain NaN or inf")
         self._buffer[token] = np.ascontiguousarray(x, dtype=self._index["dtype"])
@@ -324,7 +357,11 @@ class FeatureStoreWriter:
         name = f"{SHARD_PREFIX}{self._next_shard:05d}{SHARD_SUFFIX}"
         path = self.root / name
         with atomic_path(path) as tmp:
-            save_file(self._buffer, str(tmp), metadata={"feax_metadata": json.dumps(self._index.get("metadata") or {}, sort_keys=True)})
+            save_file(
+                self._buffer,
+                str(tmp),
+                metadata={"feax_metadata": json.dumps(self._index.get("metadata") or {}, sort_keys=True)},
+            )
         self._index["shards"][name] = list(self._buffer)
         self._done.update(self._buffer)
         self._buffer = {}

@@ -1,4 +1,5 @@
 """Old path of `feax.data.converters.navsim` (kept so that existing imports keep working)."""
+
 from feax.data.converters.navsim.convert import (  # noqa: F401
     _check_frame,
     agents_10hz,

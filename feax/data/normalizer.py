@@ -4,6 +4,7 @@ Lives inside the planner (its ranges are buffers) so it travels in the checkpoin
 from the paper's NAVSIM navtrain constants, from explicit config values, or from the
 datamodule's train-split statistics at fit start (`shared/specs/feaxdrive.md` section 1).
 """
+
 from __future__ import annotations
 
 from typing import Any, Literal, Mapping, Sequence
@@ -61,7 +62,9 @@ class TrajectoryNormalizer(nn.Module):
     @staticmethod
     def _check(low: Tensor, high: Tensor) -> None:
         if not bool((high > low).all()):
-            raise ValueError(f"normalization ranges need high > low per dimension, got low={low.tolist()} high={high.tolist()}")
+            raise ValueError(
+                f"normalization ranges need high > low per dimension, got low={low.tolist()} high={high.tolist()}"
+            )
 
     def set_ranges(self, low: Sequence[float] | Tensor, high: Sequence[float] | Tensor) -> None:
         """Overwrite the (3,) low / high buffers in place."""
@@ -128,10 +131,15 @@ def _parse_stats(stats: Any) -> tuple[list[float], list[float]]:
     for lo_key, hi_key in (("low", "high"), ("min", "max")):
         lo, hi = _get(stats, lo_key), _get(stats, hi_key)
         if lo is not None and hi is not None:
-            lo, hi = [float(v) for v in torch.as_tensor(lo).flatten()], [float(v) for v in torch.as_tensor(hi).flatten()]
+            lo, hi = (
+                [float(v) for v in torch.as_tensor(lo).flatten()],
+                [float(v) for v in torch.as_tensor(hi).flatten()],
+            )
             if len(lo) == 3 and len(hi) == 3:
                 return lo, hi
-    raise ValueError(f"cannot read trajectory ranges from datamodule stats {stats!r}: expected x / y / heading (min, max) pairs or low / high triples")
+    raise ValueError(
+        f"cannot read trajectory ranges from datamodule stats {stats!r}: expected x / y / heading (min, max) pairs or low / high triples"
+    )
 
 
 def _pair(v: Any, name: str) -> tuple[float, float]:

@@ -3,6 +3,7 @@
 ``feax score``, ``feax feasibility`` and ``feax render`` read them; ``feax test`` writes one
 (``plans.npz``, `feax.evaluation.write_plans`).
 """
+
 from __future__ import annotations
 
 import os
@@ -40,12 +41,18 @@ def read_proposals(path: str | os.PathLike, *, finite: bool = False) -> tuple[li
         raise ProposalsFormatError(f"proposals file {path}: not a readable .npz ({exc})") from None
     for key in ("tokens", "trajectories"):
         if key not in data:
-            raise ProposalsFormatError(f"proposals file {path}: missing key {key!r} (needs 'tokens' (S,) and 'trajectories' (S, G, 8, 3))")
+            raise ProposalsFormatError(
+                f"proposals file {path}: missing key {key!r} (needs 'tokens' (S,) and 'trajectories' (S, G, 8, 3))"
+            )
     tokens, traj = np.asarray(data["tokens"]), np.asarray(data["trajectories"])
     if tokens.ndim != 1 or tokens.dtype.kind != "U":
-        raise ProposalsFormatError(f"proposals file {path}: 'tokens' must be a 1-D str array, got {tokens.dtype} {tokens.shape}")
+        raise ProposalsFormatError(
+            f"proposals file {path}: 'tokens' must be a 1-D str array, got {tokens.dtype} {tokens.shape}"
+        )
     if traj.ndim != 4 or traj.shape[0] != tokens.shape[0] or traj.shape[2:] != (NUM_POSES, 3):
-        raise ProposalsFormatError(f"proposals file {path}: 'trajectories' must be (S={tokens.shape[0]}, G, 8, 3), got shape {traj.shape}")
+        raise ProposalsFormatError(
+            f"proposals file {path}: 'trajectories' must be (S={tokens.shape[0]}, G, 8, 3), got shape {traj.shape}"
+        )
     if traj.dtype.kind != "f":
         raise ProposalsFormatError(f"proposals file {path}: 'trajectories' must be floating point, got {traj.dtype}")
     toks = [str(t) for t in tokens]
@@ -57,5 +64,7 @@ def read_proposals(path: str | os.PathLike, *, finite: bool = False) -> tuple[li
     if finite:
         bad = ~np.isfinite(traj).reshape(len(toks), -1).all(-1)
         if bad.any():
-            raise ProposalsFormatError(f"proposals file {path}: token {toks[int(np.flatnonzero(bad)[0])]!r} has a non-finite pose")
+            raise ProposalsFormatError(
+                f"proposals file {path}: token {toks[int(np.flatnonzero(bad)[0])]!r} has a non-finite pose"
+            )
     return toks, traj

@@ -9,6 +9,7 @@ importable from here; one `Scene`: `drivable_sdf` below). Both use the grid conv
 arrays are (rows, cols) with row i at y = y_min + i r (left) and column j at x = x_min + j r
 (forward), in the t0 rear-axle frame.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -60,8 +61,17 @@ BEV_CHANNELS: dict[str, str] = {
     "ego": "1 inside the ego's Pacifica footprint at t0",
     "drivable_sdf": "signed distance to the drivable boundary, metres (positive inside, clipped)",
 }
-DEFAULT_BEV_CHANNELS = ("drivable", "lane_boundaries", "route", "centerline", "agents", "static_objects", "agent_vx", "agent_vy", "ego")
-
+DEFAULT_BEV_CHANNELS = (
+    "drivable",
+    "lane_boundaries",
+    "route",
+    "centerline",
+    "agents",
+    "static_objects",
+    "agent_vx",
+    "agent_vy",
+    "ego",
+)
 
 
 @dataclass
@@ -130,7 +140,6 @@ def drivable_sdf(scene: Scene, window: RasterWindow | None = None, clip_m: float
     return polygons_sdf(scene.polygons(PolygonType.DRIVABLE), window, clip_m)
 
 
-
 # --------------------------------------------------------------------------------------------
 # BEV observation raster
 # --------------------------------------------------------------------------------------------
@@ -179,7 +188,11 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
         img = layer()
         fill_polygons(
             img,
-            [p for p, t, i in zip(polys, types, scene.polygon_ids.tolist()) if t in PolygonType.LANES and i in route_ids],
+            [
+                p
+                for p, t, i in zip(polys, types, scene.polygon_ids.tolist())
+                if t in PolygonType.LANES and i in route_ids
+            ],
             window,
         )
         out[want["route"]] = img
@@ -189,7 +202,6 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
         out[want["centerline"]] = img
     object_channels = {"agents", "static_objects", "agent_vx", "agent_vy"} & want.keys()
     if object_channels and scene.num_agents:
-
         present = np.flatnonzero(scene.agent_valid[0])
         corners = box_corners_np(scene.agent_boxes[0, present])
         atypes = scene.agent_types[present].astype(np.int64)

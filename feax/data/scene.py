@@ -7,6 +7,7 @@ scenes always give the same bytes. Batching (`collate_scenes`, `uncollate`) is i
 `feax.data.batch`, proposals files (`read_proposals`) in `feax.data.proposals`; both names stay
 importable from here.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -34,7 +35,11 @@ class SceneFormatError(ValueError):
         self.token = token
         self.key = key
         self.problem = problem
-        where = [f"file {self.file}" if self.file else None, f"token {token}" if token else None, f"key {key!r}" if key else None]
+        where = [
+            f"file {self.file}" if self.file else None,
+            f"token {token}" if token else None,
+            f"key {key!r}" if key else None,
+        ]
         super().__init__(": ".join([", ".join(w for w in where if w), problem]) if any(where) else problem)
 
 
@@ -231,7 +236,9 @@ def validate_arrays(arrays: dict[str, np.ndarray], file: str | os.PathLike | Non
     ptypes = np.asarray(arrays["polygon_types"])
     bad = (ptypes < 0) | (ptypes >= len(PolygonType.NAMES))
     if bad.any():
-        fail("polygon_types", f"unknown polygon type code {int(ptypes[bad][0])} (valid: 0..{len(PolygonType.NAMES) - 1})")
+        fail(
+            "polygon_types", f"unknown polygon type code {int(ptypes[bad][0])} (valid: 0..{len(PolygonType.NAMES) - 1})"
+        )
     atypes = np.asarray(arrays["agent_types"])
     bad = (atypes < 0) | (atypes >= len(AgentType.NAMES))
     if bad.any():
@@ -271,7 +278,9 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
     counts = {k: np.asarray(arrays[k]) for k in SHARD_COUNT_KEYS}
     for k, c in counts.items():
         if c.shape != (num_scenes,) or c.dtype.kind not in "iu":
-            raise SceneFormatError(file, None, k, f"must be an integer array of shape ({num_scenes},), got {c.dtype} {c.shape}")
+            raise SceneFormatError(
+                file, None, k, f"must be an integer array of shape ({num_scenes},), got {c.dtype} {c.shape}"
+            )
         if (c < 0).any():
             raise SceneFormatError(file, None, k, "negative count")
     scenes = []
@@ -283,13 +292,17 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
                 continue
             arr = np.asarray(arr)
             if arr.ndim == 0 or arr.shape[0] != num_scenes:
-                raise SceneFormatError(file, tok, key, f"shard key must have a leading axis of {num_scenes} scenes, got shape {arr.shape}")
+                raise SceneFormatError(
+                    file, tok, key, f"shard key must have a leading axis of {num_scenes} scenes, got shape {arr.shape}"
+                )
             v = arr[s]
             if key in _RAGGED:
                 ck, axis = _RAGGED[key]
                 n = int(counts[ck][s]) + (1 if key == "polygon_offsets" else 0)
                 if n > v.shape[axis]:
-                    raise SceneFormatError(file, tok, key, f"{ck} = {int(counts[ck][s])} exceeds the padded size {v.shape[axis]}")
+                    raise SceneFormatError(
+                        file, tok, key, f"{ck} = {int(counts[ck][s])} exceeds the padded size {v.shape[axis]}"
+                    )
                 v = v[:n] if axis == 0 else v[:, :n]
             if key == "reference_trajectory" and np.isnan(v).all():
                 continue  # this scene has none
@@ -377,7 +390,12 @@ def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     has_ref = any(s.reference_trajectory is not None for s in scenes)
     has_cams = any(s.camera_paths is not None for s in scenes)
-    keys = [k for k in REQUIRED_KEYS] + ["speed_limit"] + (["reference_trajectory"] if has_ref else []) + (["camera_paths"] if has_cams else [])
+    keys = (
+        [k for k in REQUIRED_KEYS]
+        + ["speed_limit"]
+        + (["reference_trajectory"] if has_ref else [])
+        + (["camera_paths"] if has_cams else [])
+    )
     for key in keys:
         dtype, _ = {**_SPEC, **_OPTIONAL}[key]
         vals = []

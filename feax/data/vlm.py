@@ -11,6 +11,7 @@ Models load from a local folder only (``local_files_only=True``; nothing is down
 among others; `trust_remote_code` for models that ship their own code, which runs that code).
 Needs the `vlm` extra: ``pip install "feax[vlm]"``.
 """
+
 from __future__ import annotations
 
 import os
@@ -43,7 +44,9 @@ def _transformers():
         import transformers  # optional: transformers
         from PIL import Image  # noqa: F401  optional: pillow
     except ImportError as exc:
-        raise ImportError(f"feax cache-features needs transformers and pillow ({exc.name} is missing): {EXTRA_HINT}") from None
+        raise ImportError(
+            f"feax cache-features needs transformers and pillow ({exc.name} is missing): {EXTRA_HINT}"
+        ) from None
     return transformers
 
 
@@ -64,22 +67,30 @@ def scene_prompt(scene, template: str = DEFAULT_PROMPT) -> str:
             history=hist,
         )
     except (KeyError, IndexError, ValueError) as exc:
-        raise FeatureCacheError(f"prompt template {template!r} is invalid ({exc}); fields: {{command}}, {{speed}}, {{accel}}, {{history}}") from None
+        raise FeatureCacheError(
+            f"prompt template {template!r} is invalid ({exc}); fields: {{command}}, {{speed}}, {{accel}}, {{history}}"
+        ) from None
 
 
-def load_vlm(model_path: str | os.PathLike, device: str = "cpu", dtype: str = "float32", trust_remote_code: bool = False):
+def load_vlm(
+    model_path: str | os.PathLike, device: str = "cpu", dtype: str = "float32", trust_remote_code: bool = False
+):
     """(processor, model) from a local folder, in eval mode. Never downloads."""
     transformers = _transformers()
 
     path = Path(model_path)
     if not path.is_dir():
-        raise FeatureCacheError(f"model folder {path} does not exist (cache-features loads local models only; nothing is downloaded)")
+        raise FeatureCacheError(
+            f"model folder {path} does not exist (cache-features loads local models only; nothing is downloaded)"
+        )
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     torch_dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}.get(dtype)
     if torch_dtype is None:
         raise FeatureCacheError(f"--dtype {dtype!r} is not one of float32, bfloat16, float16")
     try:
-        processor = transformers.AutoProcessor.from_pretrained(str(path), local_files_only=True, trust_remote_code=trust_remote_code)
+        processor = transformers.AutoProcessor.from_pretrained(
+            str(path), local_files_only=True, trust_remote_code=trust_remote_code
+        )
         model = transformers.AutoModelForImageTextToText.from_pretrained(
             str(path), local_files_only=True, trust_remote_code=trust_remote_code, dtype=torch_dtype
         )
@@ -119,7 +130,9 @@ def hidden_states(processor, model, images: Sequence, prompts: Sequence[str], la
     return [h[b][mask[b]] for b in range(h.shape[0])]
 
 
-def iter_scene_images(paths: Sequence[str | os.PathLike], sensor_root: str | os.PathLike | None) -> Iterator[tuple[object, Path]]:
+def iter_scene_images(
+    paths: Sequence[str | os.PathLike], sensor_root: str | os.PathLike | None
+) -> Iterator[tuple[object, Path]]:
     """(scene, front image path) of every scene under files/folders."""
 
     root = Path(sensor_root) if sensor_root is not None else None
@@ -128,7 +141,9 @@ def iter_scene_images(paths: Sequence[str | os.PathLike], sensor_root: str | os.
         for sc in read_scenes(f):
             rel = cams.get(sc.token)
             if rel is None or not str(rel[0]):
-                raise FeatureCacheError(f"{f}: scene {sc.token} has no camera_paths (convert NAVSIM logs with `feax convert navsim` to keep them)")
+                raise FeatureCacheError(
+                    f"{f}: scene {sc.token} has no camera_paths (convert NAVSIM logs with `feax convert navsim` to keep them)"
+                )
             p = Path(str(rel[0]))
             yield sc, (p if p.is_absolute() or root is None else root / p)
 
@@ -154,13 +169,14 @@ def cache_features(
     """
     from PIL import Image  # optional: pillow
 
-
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if batch_size < 1:
         raise FeatureCacheError(f"--batch-size must be at least 1, got {batch_size}")
     if not Path(model_path).is_dir():
-        raise FeatureCacheError(f"model folder {model_path} does not exist (cache-features loads local models only; nothing is downloaded)")
+        raise FeatureCacheError(
+            f"model folder {model_path} does not exist (cache-features loads local models only; nothing is downloaded)"
+        )
     meta = {"model": str(Path(model_path).resolve()), "layer": str(layer), "prompt": prompt_template, "dtype": dtype}
     items = list(iter_scene_images(scenes, sensor_root))
     computed = already = 0
@@ -188,7 +204,9 @@ def cache_features(
                         imgs.append(Image.open(p).convert("RGB"))
                     except OSError as exc:
                         raise FeatureCacheError(f"scene {sc.token}: cannot read image {p} ({exc})") from None
-                feats = hidden_states(processor, model, imgs, [scene_prompt(sc, prompt_template) for sc, _ in chunk], layer)
+                feats = hidden_states(
+                    processor, model, imgs, [scene_prompt(sc, prompt_template) for sc, _ in chunk], layer
+                )
                 for (sc, _), x in zip(chunk, feats):
                     store.add(sc.token, x)
                 computed += len(chunk)

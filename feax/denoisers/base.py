@@ -1,4 +1,5 @@
 """Denoiser backbones: (x_t, t, scene tokens, ego status) -> x0_hat or eps_hat."""
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

@@ -6,13 +6,14 @@ modulation (shift / scale / gate, zero-initialised) from timestep + ego-status e
 cross-attention to the scene tokens in every `cross_attention_every`-th block. Paper size:
 depth 16, heads 8, width 384, RMSNorm + SwiGLU.
 """
+
 from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
 
 from feax.denoisers.base import DENOISERS, Denoiser
-from feax.denoisers.layers import MLPName, NormName, Attention, FeedForward, TimestepEmbedder, make_norm, modulate
+from feax.denoisers.layers import Attention, FeedForward, MLPName, NormName, TimestepEmbedder, make_norm, modulate
 from feax.types import NUM_POSES
 
 
@@ -44,7 +45,9 @@ class DiTBlock(nn.Module):
         x = x + gate_msa[:, None] * self.attn(modulate(self.norm1(x), shift_msa, scale_msa))
         if self.cross:
             shift_cross, scale_cross, gate_cross = mods[6:]
-            x = x + gate_cross[:, None] * self.cross_attn(modulate(self.norm_x(x), shift_cross, scale_cross), memory, mask)
+            x = x + gate_cross[:, None] * self.cross_attn(
+                modulate(self.norm_x(x), shift_cross, scale_cross), memory, mask
+            )
         x = x + gate_mlp[:, None] * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
         return x
 
@@ -153,7 +156,9 @@ class DiTDenoiser(Denoiser):
         """
         B = x_t.shape[0]
         if tokens.shape[-1] != self.token_dim:
-            raise ValueError(f"DiTDenoiser token_dim is {self.token_dim} but the scene tokens are {tokens.shape[-1]} wide")
+            raise ValueError(
+                f"DiTDenoiser token_dim is {self.token_dim} but the scene tokens are {tokens.shape[-1]} wide"
+            )
         e = self.ego_embed(ego)  # (B, W)
         c = self.t_embed(t) + e  # (B, W) adaLN condition
         x = torch.cat([self.x_embed(x_t), self.ego_token(e)[:, None]], 1) + self.pos_embed  # (B, H+1, W)

@@ -1,4 +1,5 @@
 """Building blocks shared by the denoisers: timestep embedding, norms, MLPs, attention."""
+
 from __future__ import annotations
 
 import math

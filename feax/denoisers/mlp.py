@@ -1,4 +1,5 @@
 """MLPDenoiser: a small, fast residual MLP over the flattened trajectory, for smoke tests and CPU runs."""
+
 from __future__ import annotations
 
 import torch
@@ -12,7 +13,9 @@ from feax.types import NUM_POSES
 class _ResBlock(nn.Module):
     def __init__(self, width: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.SiLU(), nn.Linear(2 * width, width))
+        self.net = nn.Sequential(
+            nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.SiLU(), nn.Linear(2 * width, width)
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         return x + self.net(x)
@@ -31,7 +34,15 @@ class MLPDenoiser(Denoiser):
         pose_dim: dims per pose D.
     """
 
-    def __init__(self, width: int = 256, depth: int = 3, token_dim: int = 128, ego_dim: int = 20, horizon: int = NUM_POSES, pose_dim: int = 3) -> None:
+    def __init__(
+        self,
+        width: int = 256,
+        depth: int = 3,
+        token_dim: int = 128,
+        ego_dim: int = 20,
+        horizon: int = NUM_POSES,
+        pose_dim: int = 3,
+    ) -> None:
         super().__init__()
         self.token_dim = token_dim
         self.ego_dim = ego_dim
@@ -46,7 +57,9 @@ class MLPDenoiser(Denoiser):
         """x_t (B, H, D), t (B,), tokens (B, S, C), ego (B, E), token_mask (B, S) -> (B, H, D)."""
         B = x_t.shape[0]
         if tokens.shape[-1] != self.token_dim:
-            raise ValueError(f"MLPDenoiser token_dim is {self.token_dim} but the scene tokens are {tokens.shape[-1]} wide")
+            raise ValueError(
+                f"MLPDenoiser token_dim is {self.token_dim} but the scene tokens are {tokens.shape[-1]} wide"
+            )
         if token_mask is None:
             pooled = tokens.mean(1)
         else:

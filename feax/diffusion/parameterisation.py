@@ -3,6 +3,7 @@
 Either way both estimates exist at every step, each derived from the other through
 x_t = sqrt(abar) x0 + sqrt(1 - abar) eps (`shared/specs/feaxdrive.md` section 2).
 """
+
 from __future__ import annotations
 
 from typing import Literal
@@ -40,7 +41,9 @@ def eps_from_x0(x_t: Tensor, x0: Tensor, abar: Tensor) -> Tensor:
     return (x_t - a.sqrt() * x0) / (1 - a).sqrt()
 
 
-def split_prediction(output: Tensor, x_t: Tensor, abar: Tensor, parameterisation: Parameterisation) -> tuple[Tensor, Tensor]:
+def split_prediction(
+    output: Tensor, x_t: Tensor, abar: Tensor, parameterisation: Parameterisation
+) -> tuple[Tensor, Tensor]:
     """Both estimates from the network output.
 
     Args:

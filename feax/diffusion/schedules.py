@@ -4,6 +4,7 @@ FeaXDrive (`shared/specs/feaxdrive.md` section 2) uses the cosine schedule of Ni
 (2021) with s = 0.008, betas clipped at 0.999 and T_train = 100; the linear schedule of Ho et
 al. (2020) is offered for ablations.
 """
+
 from __future__ import annotations
 
 import math
@@ -95,7 +96,9 @@ class NoiseSchedule(nn.Module):
         a = self.abar(t).to(x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
         return a.sqrt() * x0 + (1 - a).sqrt() * noise
 
-    def sample_timesteps(self, batch_size: int, device: torch.device | str | None = None, generator: torch.Generator | None = None) -> Tensor:
+    def sample_timesteps(
+        self, batch_size: int, device: torch.device | str | None = None, generator: torch.Generator | None = None
+    ) -> Tensor:
         """(B,) int64 timesteps drawn uniformly from {0 .. T - 1}."""
         return torch.randint(0, self.num_train_timesteps, (batch_size,), device=device, generator=generator)
 

@@ -1,4 +1,5 @@
 """Scene encoders: observation -> scene tokens for the denoiser's cross-attention."""
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

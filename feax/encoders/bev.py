@@ -1,4 +1,5 @@
 """BEVRasterEncoder: a small CNN over the BEV raster `batch.extras["bev"]` (B, C, Hr, Wr) -> grid tokens."""
+
 from __future__ import annotations
 
 import torch
@@ -53,6 +54,8 @@ class BEVRasterEncoder(SceneEncoder):
             )
         bev = batch.extras[self.key].float()
         if bev.dim() != 4 or bev.shape[1] != self.in_channels:
-            raise ValueError(f"BEVRasterEncoder in_channels is {self.in_channels} but extras[{self.key!r}] has shape {tuple(bev.shape)} (B, C, H, W)")
+            raise ValueError(
+                f"BEVRasterEncoder in_channels is {self.in_channels} but extras[{self.key!r}] has shape {tuple(bev.shape)} (B, C, H, W)"
+            )
         f = F.adaptive_avg_pool2d(self.cnn(bev), self.token_grid)  # (B, c, g, g)
         return self.proj(f.flatten(2).transpose(1, 2)) + self.pos_embed  # (B, g*g, C)

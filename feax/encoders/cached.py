@@ -4,6 +4,7 @@ The paper conditions on frozen InternVL3-2B hidden states (1536 wide); the datas
 them (with `extras["features_mask"]` (B, S) for variable lengths) and this encoder projects
 them to the token width.
 """
+
 from __future__ import annotations
 
 from torch import Tensor, nn
@@ -29,7 +30,11 @@ class CachedFeatureEncoder(SceneEncoder):
         self.out_dim = out_dim
         self.key = key
         self.norm = nn.LayerNorm(in_dim)
-        self.proj = nn.Linear(in_dim, out_dim) if hidden <= 0 else nn.Sequential(nn.Linear(in_dim, hidden), nn.GELU(), nn.Linear(hidden, out_dim))
+        self.proj = (
+            nn.Linear(in_dim, out_dim)
+            if hidden <= 0
+            else nn.Sequential(nn.Linear(in_dim, hidden), nn.GELU(), nn.Linear(hidden, out_dim))
+        )
 
     def forward(self, batch: SceneBatch) -> Tensor:
         """Returns (B, S, C); padded positions are zeroed."""
@@ -40,7 +45,9 @@ class CachedFeatureEncoder(SceneEncoder):
             )
         feats = batch.extras[self.key].float()
         if feats.dim() != 3 or feats.shape[-1] != self.in_dim:
-            raise ValueError(f"CachedFeatureEncoder in_dim is {self.in_dim} but extras[{self.key!r}] has shape {tuple(feats.shape)} (B, S, C)")
+            raise ValueError(
+                f"CachedFeatureEncoder in_dim is {self.in_dim} but extras[{self.key!r}] has shape {tuple(feats.shape)} (B, S, C)"
+            )
         tokens = self.proj(self.norm(feats))
         mask = self.token_mask(batch)
         return tokens if mask is None else tokens * mask[..., None].to(tokens.dtype)

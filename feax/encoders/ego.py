@@ -1,4 +1,5 @@
 """EgoStatusEncoder and the ego-status feature vector every denoiser is conditioned on."""
+
 from __future__ import annotations
 
 import torch
@@ -49,7 +50,14 @@ class EgoStatusEncoder(SceneEncoder):
         velocity_scale, acceleration_scale, position_scale: feature scales (m/s, m/s^2, m).
     """
 
-    def __init__(self, out_dim: int = 128, hidden: int = 128, velocity_scale: float = 10.0, acceleration_scale: float = 3.0, position_scale: float = 20.0) -> None:
+    def __init__(
+        self,
+        out_dim: int = 128,
+        hidden: int = 128,
+        velocity_scale: float = 10.0,
+        acceleration_scale: float = 3.0,
+        position_scale: float = 20.0,
+    ) -> None:
         super().__init__()
         self.out_dim = out_dim
         self.scales = (float(velocity_scale), float(acceleration_scale), float(position_scale))

@@ -6,6 +6,7 @@
   ``feax.evaluation.ResultsWriter`` / ``feax.evaluation.BEVImageLogger``).
 - `feax.evaluation.loading`: ``load_model`` (configs + checkpoint, as ``feax test`` builds them).
 """
+
 from feax.evaluation.callbacks import BEVImageLogger, ResultsWriter, _caption, _safe, planner_intermediates  # noqa: F401
 from feax.evaluation.loading import extras_transform, load_model
 from feax.evaluation.report import (

@@ -4,6 +4,7 @@
 the module's ``test_step`` returns (the ILModule scores each plan once, for its metrics and for
 this report), plus BEV renders of the worst scenes with the planner's intermediates.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -47,8 +48,6 @@ def planner_intermediates(planner: Any, batch: SceneBatch, seed: int = 0, guidan
         unguided = planner.sample(batch, 1, noise=noise, eta=0.0, guidance=False)
     x0 = planner.normalizer.denormalize(roll.x0_preds[:, 0].clamp(-1, 1))
     return {"plan": roll.trajectories[:, 0], "plan_before_guidance": unguided[:, 0], "x0_steps": x0}
-
-
 
 
 def _extract(outputs: Any) -> tuple[Tensor | None, Any]:
@@ -143,7 +142,15 @@ class ResultsWriter(pl.Callback):
     def on_test_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._reset()
 
-    def on_test_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int, dataloader_idx: int = 0) -> None:
+    def on_test_batch_end(
+        self,
+        trainer: pl.Trainer,
+        pl_module: pl.LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         traj, scores = _plans_of(pl_module, batch, outputs)
         plan = traj[:, 0] if traj.ndim == 4 else traj
         if scores is None and self._scorer is None:
@@ -233,7 +240,14 @@ def _run_name(trainer: pl.Trainer, out: Path) -> str:
 def _caption(row: Mapping[str, Any]) -> dict[str, Any]:
     if not row.get("valid", True):
         return {"scoring": "failed"}
-    return {"PDMS": row["pdms"], "NC": row["nc"], "DAC": row["dac"], "TTC": row["ttc"], "EP": row["ep"], "C": row["comfort"]}
+    return {
+        "PDMS": row["pdms"],
+        "NC": row["nc"],
+        "DAC": row["dac"],
+        "TTC": row["ttc"],
+        "EP": row["ep"],
+        "C": row["comfort"],
+    }
 
 
 def _safe(token: str) -> str:
@@ -269,7 +283,15 @@ class BEVImageLogger(pl.Callback):
     def on_validation_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._runs += 1
 
-    def on_validation_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int, dataloader_idx: int = 0) -> None:
+    def on_validation_batch_end(
+        self,
+        trainer: pl.Trainer,
+        pl_module: pl.LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         if batch_idx != 0 or trainer.sanity_checking or trainer.global_rank != 0 or (self._runs - 1) % self.every_n:
             return
         n = min(self.num_scenes, len(batch))
@@ -281,7 +303,10 @@ class BEVImageLogger(pl.Callback):
             with torch.no_grad():
                 traj = pl_module.plan(sub)
         plan = (traj[:, 0] if traj.ndim == 4 else traj)[:n].detach().float().cpu()
-        img = viz.tile([viz.render_scene(sub, plan[i], index=i, view=viz.BEVView(pixels_per_metre=4.0)) for i in range(n)], columns=n)
+        img = viz.tile(
+            [viz.render_scene(sub, plan[i], index=i, view=viz.BEVView(pixels_per_metre=4.0)) for i in range(n)],
+            columns=n,
+        )
         self.last_image = img
         step = trainer.global_step
         for logger in trainer.loggers:

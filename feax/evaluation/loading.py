@@ -1,4 +1,5 @@
 """Building an evaluated model: configs + checkpoint -> (model, datamodule), as ``feax test`` does."""
+
 from __future__ import annotations
 
 import sys
@@ -13,7 +14,9 @@ from feax.lightning_cli import FeaxCLI
 __all__ = ["extras_transform", "load_model"]
 
 
-def load_model(configs: Sequence[str], ckpt: str | None = None, overrides: Sequence[str] = ()) -> tuple[pl.LightningModule, Any]:
+def load_model(
+    configs: Sequence[str], ckpt: str | None = None, overrides: Sequence[str] = ()
+) -> tuple[pl.LightningModule, Any]:
     """Build a model and its datamodule from LightningCLI configs, and load checkpoint weights.
 
     Args:

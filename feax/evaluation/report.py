@@ -16,6 +16,7 @@ What a run writes (``ResultsWriter``, or :func:`write_run` from Python):
 Aggregation follows NAVSIM v1 (`shared/specs/pdms.md` section 11): means over the scenes that
 scored (``valid``); failed scenes are counted and reported, never averaged in as 0.
 """
+
 from __future__ import annotations
 
 import csv
@@ -149,7 +150,9 @@ def scene_rows(
     """
     traj = trajectories[:, 0] if trajectories.ndim == 4 else trajectories
     if traj.ndim != 3 or traj.shape[0] != len(batch) or traj.shape[-1] != 3:
-        raise ValueError(f"scene_rows: trajectories must be (B={len(batch)}, H, 3) or (B, G, H, 3), got {tuple(trajectories.shape)}")
+        raise ValueError(
+            f"scene_rows: trajectories must be (B={len(batch)}, H, 3) or (B, G, H, 3), got {tuple(trajectories.shape)}"
+        )
     traj = traj.detach()
     if scores is None:
         if scorer is None:
@@ -260,7 +263,9 @@ def read_results_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------------------------
 # Summary
 # --------------------------------------------------------------------------------------------
-def summarise(rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, name: str = "") -> dict[str, Any]:
+def summarise(
+    rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, name: str = ""
+) -> dict[str, Any]:
     """The run's summary from its per-scene rows (every number recomputable from the CSV).
 
     Scores are fractions in [0, 1] (the Markdown shows percentages). Rates and bucket counts are
@@ -338,7 +343,9 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         "",
         "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | curv. viol. |",
         "|" + "---|" * (len(MAIN_TABLE) + 2),
-        "| " + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE) + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
+        "| "
+        + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE)
+        + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
         "",
         f"DA viol.: {v['drivable_area_count']} scene(s) whose plan puts a footprint corner off the drivable area at some "
         f"planned pose (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the adaptive "
@@ -391,7 +398,12 @@ def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str
     for name, s in zip(names, summaries):
         by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
         viol = s["violations"]
-        cells = [name, *(_pct(s["scores"][k]) for _, k in MAIN_TABLE), _pct(viol["drivable_area_rate"]), _pct(viol["curvature_rate"])]
+        cells = [
+            name,
+            *(_pct(s["scores"][k]) for _, k in MAIN_TABLE),
+            _pct(viol["drivable_area_rate"]),
+            _pct(viol["curvature_rate"]),
+        ]
         cells += [str(by.get(b, "n/a")) for b in buckets]
         cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
         lines.append("| " + " | ".join(cells) + " |")
@@ -472,7 +484,10 @@ def write_run(
         fig = out / "figures"
         label = name or "run"
         viz.save_png(fig / "subscores.png", viz.plot_subscores({label: summary["scores"]}))
-        viz.save_png(fig / "speed_buckets.png", viz.plot_speed_buckets({label: {b["bucket"]: b["curvature_violations"] for b in summary["speed_buckets"]}}))
+        viz.save_png(
+            fig / "speed_buckets.png",
+            viz.plot_speed_buckets({label: {b["bucket"]: b["curvature_violations"] for b in summary["speed_buckets"]}}),
+        )
         if plans is not None and len(plans):
             prof = curvature_profile(torch.as_tensor(np.asarray(plans, np.float32)[..., :2]))
             ok = np.array([bool(r.get("valid", True)) for r in rows])

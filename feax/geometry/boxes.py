@@ -2,6 +2,7 @@
 
 Box corners and the separating-axis overlap live in `feax.geometry.se2` (re-exported here).
 """
+
 from __future__ import annotations
 
 import torch

@@ -4,6 +4,7 @@ FeaXDrive section 4.2 (`shared/specs/feaxdrive.md` section 4). The curvature reg
 GRPO feasibility reward / comfort check and the violation metrics all call
 :func:`curvature_profile`; nothing else in feax computes curvature.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -50,7 +51,9 @@ class CurvatureProfile:
         return self.kappa.abs().amax(-1)
 
 
-def adaptive_bound(speed: Tensor, kappa_geo: float = KAPPA_GEO, a_lat_max: float = A_LAT_MAX, eps_v: float = EPS_V) -> Tensor:
+def adaptive_bound(
+    speed: Tensor, kappa_geo: float = KAPPA_GEO, a_lat_max: float = A_LAT_MAX, eps_v: float = EPS_V
+) -> Tensor:
     """Speed-adaptive curvature bound min(kappa_geo, a_lat_max / (v^2 + eps_v)).
 
     The geometric limit dominates below v* = sqrt(a_lat_max / kappa_geo) (6.0 m/s with the
@@ -156,7 +159,9 @@ def curvature_profile(
         if n < 3:
             zeros = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
             bound = adaptive_bound(zeros, kappa_geo, a_lat_max, eps_v)
-            prof = CurvatureProfile(zeros, zeros, bound, zeros, torch.zeros(p.shape[:-2], dtype=torch.bool, device=p.device))
+            prof = CurvatureProfile(
+                zeros, zeros, bound, zeros, torch.zeros(p.shape[:-2], dtype=torch.bool, device=p.device)
+            )
             return _drop_first(prof) if include_current_pose else prof
         ps = smooth_positions(p, smoothing)
         d = ps[..., 1:, :] - ps[..., :-1, :]  # (..., n-1, 2)
@@ -184,10 +189,14 @@ def curvature_profile(
 
 def _drop_first(p: CurvatureProfile) -> CurvatureProfile:
     """Drop the prepended t0 entry (an end point: kappa 0, so the violation is unchanged)."""
-    return CurvatureProfile(p.kappa[..., 1:], p.speed[..., 1:], p.bound[..., 1:], p.lateral_acceleration[..., 1:], p.violation)
+    return CurvatureProfile(
+        p.kappa[..., 1:], p.speed[..., 1:], p.bound[..., 1:], p.lateral_acceleration[..., 1:], p.violation
+    )
 
 
-def curvature_loss(profile: CurvatureProfile, a_lat_max: float = A_LAT_MAX, lateral_acceleration_term: bool = True) -> Tensor:
+def curvature_loss(
+    profile: CurvatureProfile, a_lat_max: float = A_LAT_MAX, lateral_acceleration_term: bool = True
+) -> Tensor:
     """Hinge-squared feasibility loss per trajectory (paper eq. L_cur, plus the official code's term).
 
     L = mean_i relu(|kappa_i| - bound_i)^2 [+ mean_i relu(v_i^2 |kappa_i| - a_lat_max)^2].
@@ -200,7 +209,7 @@ def curvature_loss(profile: CurvatureProfile, a_lat_max: float = A_LAT_MAX, late
     Returns:
         (...) loss per trajectory.
     """
-    loss = (profile.excess ** 2).mean(-1)
+    loss = (profile.excess**2).mean(-1)
     if lateral_acceleration_term:
         loss = loss + (torch.relu(profile.lateral_acceleration - a_lat_max) ** 2).mean(-1)
     return loss

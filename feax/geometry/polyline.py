@@ -1,4 +1,5 @@
 """Projection of points onto padded, batched polylines (shapely `LineString.project` semantics)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

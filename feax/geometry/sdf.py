@@ -10,6 +10,7 @@ shape (rows, cols) = (H, W) with row i at y = y_min + i r (rows grow to the ego'
 column j at x = x_min + j r (columns grow forward). The paper window [-10, 80] x [-30, 30] at
 0.2 m is (301, 451).
 """
+
 from __future__ import annotations
 
 import os
@@ -75,7 +76,9 @@ class RasterWindow:
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """(..., 2) metres -> (..., 2) continuous (col, row) pixel coordinates (cell centres are integers)."""
         xy = np.asarray(xy, dtype=np.float64)
-        return np.stack([(xy[..., 0] - self.x_min) / self.resolution_m, (xy[..., 1] - self.y_min) / self.resolution_m], -1)
+        return np.stack(
+            [(xy[..., 0] - self.x_min) / self.resolution_m, (xy[..., 1] - self.y_min) / self.resolution_m], -1
+        )
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """(W,) x and (H,) y coordinates of the column / row centres, metres."""
@@ -84,7 +87,9 @@ class RasterWindow:
         return xs, ys
 
 
-def signed_distance(mask: np.ndarray, resolution_m: float, clip_m: float = 50.0, boundary_px: float = 0.5) -> np.ndarray:
+def signed_distance(
+    mask: np.ndarray, resolution_m: float, clip_m: float = 50.0, boundary_px: float = 0.5
+) -> np.ndarray:
     """Signed distance to the boundary of a binary region, positive inside (OpenCV).
 
     One exact Euclidean distance transform (cv2.DIST_MASK_PRECISE) to the region's boundary
@@ -138,7 +143,9 @@ def sample_grid(values: Tensor, points: Tensor, window: RasterWindow, outside_va
         (B, M) sampled values, in the dtype of `values` promoted to fp32.
     """
     if values.ndim != 3 or points.ndim != 3 or points.shape[0] != values.shape[0] or points.shape[-1] != 2:
-        raise ValueError(f"sample_grid expects values (B, H, W) and points (B, M, 2), got {tuple(values.shape)} and {tuple(points.shape)}")
+        raise ValueError(
+            f"sample_grid expects values (B, H, W) and points (B, M, 2), got {tuple(values.shape)} and {tuple(points.shape)}"
+        )
     if tuple(values.shape[-2:]) != window.shape:
         raise ValueError(f"raster shape {tuple(values.shape[-2:])} does not match the window's {window.shape}")
     with torch.autocast(device_type=points.device.type, enabled=False):
@@ -148,7 +155,9 @@ def sample_grid(values: Tensor, points: Tensor, window: RasterWindow, outside_va
         u = 2.0 * (p[..., 0] - window.x_min) / (window.x_max - window.x_min) - 1.0
         w = 2.0 * (p[..., 1] - window.y_min) / (window.y_max - window.y_min) - 1.0
         grid = torch.stack([u, w], -1).unsqueeze(2)  # (B, M, 1, 2)
-        inner = F.grid_sample(v.unsqueeze(1), grid, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0, :, 0]
+        inner = F.grid_sample(v.unsqueeze(1), grid, mode="bilinear", padding_mode="zeros", align_corners=True)[
+            :, 0, :, 0
+        ]
         # the bilinear weight that fell on real cells (zero padding dropped the rest), so that
         # beyond the window the value blends to outside_value without shifting the whole raster
         fx = (p[..., 0] - window.x_min) / window.resolution_m
@@ -164,8 +173,9 @@ def window_contains(points: Tensor, window: RasterWindow) -> Tensor:
     return (x >= window.x_min) & (x <= window.x_max) & (y >= window.y_min) & (y <= window.y_max)
 
 
-
-def sample_grid_per_item(values: Tensor, points: Tensor, index: Tensor, window: RasterWindow, outside_value: float = -10.0) -> Tensor:
+def sample_grid_per_item(
+    values: Tensor, points: Tensor, index: Tensor, window: RasterWindow, outside_value: float = -10.0
+) -> Tensor:
     """Bilinear lookup where item i reads raster `index[i]` (e.g. the G samples of a scene):
     I items of M points each.
 
@@ -242,7 +252,9 @@ def polygons_sdf(polygons: Sequence[np.ndarray], window: RasterWindow, clip_m: f
     return signed_distance(drivable_mask(polygons, window), window.resolution_m, clip_m, boundary_px=0.0)
 
 
-def drivable_sdf_batch(batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = 50.0, workers: int | None = None) -> Tensor:
+def drivable_sdf_batch(
+    batch: SceneBatch, window: RasterWindow | None = None, clip_m: float = 50.0, workers: int | None = None
+) -> Tensor:
     """The drivable SDF of every scene of a batch (built on the CPU with OpenCV).
 
     Args:

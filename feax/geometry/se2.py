@@ -7,6 +7,7 @@ length, width). Corner order everywhere: front-left, rear-left, rear-right, fron
 RR, FR, nuPlan's order). Box overlap treats boxes as closed sets (touching counts, as shapely's
 ``intersects``).
 """
+
 from __future__ import annotations
 
 import math

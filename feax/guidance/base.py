@@ -4,6 +4,7 @@ An operator only says how bad a trajectory is. The planner takes the autograd gr
 applies the FeaXDrive update (schedule over the last K steps, per-sample normalisation,
 heading scaling, clamping): see `feax.guidance.update`. Operators sum, weighted.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

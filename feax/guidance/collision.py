@@ -5,6 +5,7 @@ Not in the paper: a second operator that shares the drivable-area barrier and th
 update (`feax.guidance.update.guide`), to show that operators sum. Object boxes come from the
 scene's logged futures (`agent_boxes` at 10 Hz), read at the planned pose times.
 """
+
 from __future__ import annotations
 
 from typing import Literal, Sequence
@@ -119,17 +120,26 @@ class CollisionGuidance(GuidanceOperator):
         batch, idx = context.batch, context.scene_index.to(x0.device)
         N, H = x0.shape[:2]
         T = batch.agent_boxes.shape[1]
-        steps = torch.round(torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt / self.agent_dt).long().clamp(max=T - 1)
+        steps = (
+            torch.round(torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt / self.agent_dt)
+            .long()
+            .clamp(max=T - 1)
+        )
         steps = steps.to(x0.device)
         boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, H, A, 5)
-        valid = batch.agent_valid.index_select(1, steps).index_select(0, idx) & batch.agent_mask.index_select(0, idx)[:, None, :]
+        valid = (
+            batch.agent_valid.index_select(1, steps).index_select(0, idx)
+            & batch.agent_mask.index_select(0, idx)[:, None, :]
+        )
         if self.agent_types is not None:
             keep = torch.isin(batch.agent_types, torch.tensor(self.agent_types, device=batch.agent_types.device))
             valid = valid & keep.index_select(0, idx)[:, None, :]
         x0 = x0.float()
         heading = x0[..., 2]
         center = x0[..., :2] + PACIFICA.rear_axle_to_center * torch.stack([torch.cos(heading), torch.sin(heading)], -1)
-        ego = torch.cat([center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, H, 2)], -1)
+        ego = torch.cat(
+            [center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, H, 2)], -1
+        )
         d = signed_box_distance(ego.unsqueeze(2), boxes)  # (N, H, A)
         return d, valid
 

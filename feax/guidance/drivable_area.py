@@ -5,6 +5,7 @@ planned pose read a drivable SDF (built once per scene per sampling call) by bil
 the cost is mean softplus((m_safe - d) / beta) over the 4H corners, for the samples the trigger
 selects. The update itself (schedule, normalisation, clamp) is `feax.guidance.update.guide`.
 """
+
 from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -59,7 +60,9 @@ class DrivableAreaGuidance(GuidanceOperator):
     ) -> None:
         super().__init__(weight)
         if trigger not in ("always", "near_boundary", "off_road"):
-            raise ValueError(f"DrivableAreaGuidance.trigger must be 'always', 'near_boundary' or 'off_road', got {trigger!r}")
+            raise ValueError(
+                f"DrivableAreaGuidance.trigger must be 'always', 'near_boundary' or 'off_road', got {trigger!r}"
+            )
         if not temperature_m > 0:
             raise ValueError(f"DrivableAreaGuidance.temperature_m must be positive, got {temperature_m}")
         self.margin_m = float(margin_m)
@@ -116,7 +119,9 @@ class DrivableAreaGuidance(GuidanceOperator):
         """
         N, H = x0.shape[:2]
         corners = ego_footprint(x0.float(), PACIFICA)  # (N, H, 4, 2)
-        d = sample_grid_per_item(self.sdf(context), corners.reshape(N, H * 4, 2), context.scene_index, self.window, self.outside_value_m)
+        d = sample_grid_per_item(
+            self.sdf(context), corners.reshape(N, H * 4, 2), context.scene_index, self.window, self.outside_value_m
+        )
         return d.view(N, H, 4)
 
     def triggered(self, distances: Tensor) -> Tensor:

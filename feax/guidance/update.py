@@ -7,6 +7,7 @@ size eta_j = step_size * j / K, xy gradient L2-normalised per sample over the wh
 trajectory, heading gradient sign-normalised and scaled, a few inner iterations, clamp to
 [-1, 1]. The planner calls it inside its one denoising loop and then re-derives eps.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

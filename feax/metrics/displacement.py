@@ -1,4 +1,5 @@
 """Displacement of plans from the expert: ADE, FDE (m) and the mean heading error (rad)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -41,4 +42,8 @@ class DisplacementError(Metric):
 
     def compute(self) -> dict[str, Tensor]:
         n = self.count.clamp(min=1)
-        return {"ade": (self.ade_sum / n).float(), "fde": (self.fde_sum / n).float(), "heading_error": (self.heading_sum / n).float()}
+        return {
+            "ade": (self.ade_sum / n).float(),
+            "fde": (self.fde_sum / n).float(),
+            "heading_error": (self.heading_sum / n).float(),
+        }

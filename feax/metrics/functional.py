@@ -22,6 +22,7 @@ Definitions (FeaXDrive section 5, `shared/specs/feaxdrive.md` section 4; NAVSIM 
   *other* = neither (every weighted term 0). A scene's own label (`failure_cause`, the CSV
   column) is the exclusive one of drivable_area / collision / both / other.
 """
+
 from __future__ import annotations
 
 import math
@@ -98,14 +99,18 @@ def drivable_corners_inside(trajectories: Tensor, batch: SceneBatch) -> Tensor:
     B = trajectories.shape[0]
     if B != len(batch):
         raise ValueError(f"trajectories hold {B} scenes but the batch has {len(batch)}")
-    drivable = batch.polygon_mask & torch.isin(batch.polygon_types, torch.tensor(PolygonType.DRIVABLE, device=batch.polygon_types.device))
+    drivable = batch.polygon_mask & torch.isin(
+        batch.polygon_types, torch.tensor(PolygonType.DRIVABLE, device=batch.polygon_types.device)
+    )
     # test against the drivable polygons only (lanes usually outnumber them), trimmed to their
     # longest ring: padded rows repeat their first vertex, so a shorter V keeps every ring exact
     P = max(int(drivable.sum(1).max()), 1)
     order = torch.argsort((~drivable).to(torch.int8), dim=1, stable=True)[:, :P]  # drivable first
     keep = torch.gather(drivable, 1, order)
     V = max(int((batch.polygon_num_vertices * drivable).max()), 3)
-    polys = torch.gather(batch.polygons, 1, order[:, :, None, None].expand(-1, -1, batch.polygons.shape[2], 2))[:, :, :V]
+    polys = torch.gather(batch.polygons, 1, order[:, :, None, None].expand(-1, -1, batch.polygons.shape[2], 2))[
+        :, :, :V
+    ]
     return corners_inside(trajectories.detach().float().to(polys.device), polys.float(), keep)
 
 
@@ -212,7 +217,9 @@ def failure_cause_shares(counts: Mapping[str, Tensor]) -> dict[str, Tensor]:
 def rate(count: Tensor, total: Tensor) -> Tensor:
     """count / total as float, NaN when total is 0."""
     count, total = torch.as_tensor(count), torch.as_tensor(total)
-    return torch.where(total > 0, count.double() / total.clamp(min=1).double(), torch.full_like(total, math.nan, dtype=torch.float64))
+    return torch.where(
+        total > 0, count.double() / total.clamp(min=1).double(), torch.full_like(total, math.nan, dtype=torch.float64)
+    )
 
 
 def subscore_columns(result: Any, proposal: int = 0) -> tuple[dict[str, Tensor], Tensor]:
@@ -222,7 +229,9 @@ def subscore_columns(result: Any, proposal: int = 0) -> tuple[dict[str, Tensor],
     if isinstance(result, Mapping):
         missing = [k for k in SUBSCORES if k not in result]
         if missing:
-            raise KeyError(f"PDMS metric update: missing subscore(s) {missing}; give a PDMResult or a dict with {list(SUBSCORES)}")
+            raise KeyError(
+                f"PDMS metric update: missing subscore(s) {missing}; give a PDMResult or a dict with {list(SUBSCORES)}"
+            )
         cols = {k: torch.as_tensor(result[k]).detach() for k in SUBSCORES}
         failed = result.get("failed")
         failed = torch.zeros_like(cols["pdms"], dtype=torch.bool) if failed is None else torch.as_tensor(failed).bool()

@@ -8,6 +8,7 @@ and the result does not depend on how scenes were split across batches or proces
 Failed scenes (non-finite proposals scored under ``nan_policy="fail"``) are counted and
 reported as ``num_failed``; like NAVSIM's ``skipna`` averaging they are left out of the means.
 """
+
 from __future__ import annotations
 
 from typing import Any

@@ -6,6 +6,7 @@ defined once in `feax.metrics.functional` (re-exported here); the run reports us
 functions. Rates are over valid (finite) plans. All states are sums, so DDP sync and
 `merge_state` are exact.
 """
+
 from __future__ import annotations
 
 from typing import Any, Sequence
@@ -181,7 +182,10 @@ class ViolationsBySpeed(Metric):
         n = len(self.edges) + 1
         ok = valid_plans(trajectories).reshape(-1).to(bucket.device)
         curv = curvature_violation(trajectories, self.dt).reshape(-1).to(bucket.device) & ok
-        drv = drivable_violation(_finite(trajectories, valid_plans(trajectories)), batch).reshape(-1).to(bucket.device) & ok
+        drv = (
+            drivable_violation(_finite(trajectories, valid_plans(trajectories)), batch).reshape(-1).to(bucket.device)
+            & ok
+        )
         self.curvature += bucket_counts(bucket, curv, n)
         self.drivable += bucket_counts(bucket, drv, n)
         self.plans += bucket_counts(bucket, ok, n)

@@ -1,5 +1,6 @@
 """LightningModules: the imitation-learning stage and GRPO post-training."""
-from feax.modules.il import ILModule
+
 from feax.modules.grpo import GRPOModule
+from feax.modules.il import ILModule
 
 __all__ = ["ILModule", "GRPOModule"]

@@ -7,6 +7,7 @@ term on chains the frozen IL reference samples (`shared/specs/feaxdrive.md` sect
 maths is `feax.grpo`). Evaluation (validate / test / predict) is the ILModule's, so
 `feax test` prints the same table for an IL and a GRPO checkpoint.
 """
+
 from __future__ import annotations
 
 import copy
@@ -140,7 +141,9 @@ class GRPOModule(ILModule):
         )
         self.save_hyperparameters(ignore=[] if _under_cli() else ["planner", "rewards"], logger=False)
         if group_size < 2:
-            raise ValueError(f"GRPOModule group_size must be >= 2 (advantages are relative within a group), got {group_size}")
+            raise ValueError(
+                f"GRPOModule group_size must be >= 2 (advantages are relative within a group), got {group_size}"
+            )
         if not eta > 0:
             raise ValueError(f"GRPOModule eta must be > 0: a deterministic chain has no log-probability (got {eta})")
         if updates_per_group < 1:
@@ -148,12 +151,16 @@ class GRPOModule(ILModule):
         if il_weights not in ("auto", "ema", "raw"):
             raise ValueError(f"GRPOModule il_weights must be 'auto', 'ema' or 'raw', got {il_weights!r}")
         if not rewards:
-            raise ValueError("GRPOModule needs at least one reward (model.init_args.rewards), e.g. class_path: PDMSReward")
+            raise ValueError(
+                "GRPOModule needs at least one reward (model.init_args.rewards), e.g. class_path: PDMSReward"
+            )
         self.automatic_optimization = False
         self.rewards = nn.ModuleList(rewards)
         names = [type(r).__name__ for r in self.rewards]
         if len(set(names)) != len(names):
-            raise ValueError(f"GRPOModule: each reward class may appear once (their logs are keyed by class name), got {names}")
+            raise ValueError(
+                f"GRPOModule: each reward class may appear once (their logs are keyed by class name), got {names}"
+            )
         self.reference = copy.deepcopy(planner).requires_grad_(False).eval()
         self.il_checkpoint = il_checkpoint
         self.il_weights = il_weights
@@ -204,7 +211,9 @@ class GRPOModule(ILModule):
         try:
             self.planner.load_state_dict(weights)
         except RuntimeError as exc:
-            raise ValueError(f"IL checkpoint {str(p)!r} does not match model.init_args.planner: {str(exc).splitlines()[0]}") from None
+            raise ValueError(
+                f"IL checkpoint {str(p)!r} does not match model.init_args.planner: {str(exc).splitlines()[0]}"
+            ) from None
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # resuming (or evaluating) a GRPO checkpoint: it holds the policy and the reference
@@ -234,7 +243,9 @@ class GRPOModule(ILModule):
         for rew in self.rewards:
             r = rew(roll.trajectories, batch).to(total)
             if r.shape != total.shape:
-                raise ValueError(f"{type(rew).__name__} returned shape {tuple(r.shape)}, expected (B, G) = {tuple(total.shape)}")
+                raise ValueError(
+                    f"{type(rew).__name__} returned shape {tuple(r.shape)}, expected (B, G) = {tuple(total.shape)}"
+                )
             rewards[type(rew).__name__] = r
             total = total + rew.weight * r
         t2 = time.perf_counter()
@@ -258,8 +269,12 @@ class GRPOModule(ILModule):
         w = step_weights(lp.shape[-1], self.step_gamma, device=lp.device, dtype=lp.dtype)
         use_ratio = self.clip_ratio is not None or self.updates_per_group > 1
         rl = policy_loss(
-            lp, group.advantages, w, old_log_probs=roll.log_probs if use_ratio else None,
-            clip_ratio=self.clip_ratio, step_reduction=self.step_reduction,
+            lp,
+            group.advantages,
+            w,
+            old_log_probs=roll.log_probs if use_ratio else None,
+            clip_ratio=self.clip_ratio,
+            step_reduction=self.step_reduction,
         )
         total = rl
         terms: dict[str, Tensor] = {"loss/policy": rl.detach(), "log_prob": lp.detach().mean()}
@@ -268,7 +283,9 @@ class GRPOModule(ILModule):
         if self.bc_weight > 0:
             if teacher_chain is None:
                 teacher_chain = self.teacher_chains(batch)
-            tlp = self.planner.chain_log_prob(batch, teacher_chain, self.eta, guidance=self.rollout_guidance)  # (B, bc_samples, K)
+            tlp = self.planner.chain_log_prob(
+                batch, teacher_chain, self.eta, guidance=self.rollout_guidance
+            )  # (B, bc_samples, K)
             bc = bc_loss(tlp.flatten(0, 1), self.step_reduction)
             total = total + self.bc_weight * bc
             terms["loss/bc"] = bc.detach()

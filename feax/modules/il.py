@@ -5,6 +5,7 @@ logged). Validation and test sample one trajectory per scene from per-token seed
 results do not depend on batching or the number of processes) and update the PDMS and
 feasibility metrics, logged per subscore. AdamW + linear warmup + cosine decay, optional EMA.
 """
+
 from __future__ import annotations
 
 import copy
@@ -171,7 +172,9 @@ class ILModule(pl.LightningModule):
         noise = planner.initial_noise(batch, G, self.eval_seed)
         return planner.sample(batch, G, noise=noise, eta=self.eval_eta, guidance=self.eval_guidance)
 
-    def _eval_step(self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None) -> tuple[Tensor, PDMResult]:
+    def _eval_step(
+        self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None
+    ) -> tuple[Tensor, PDMResult]:
         """Plan, score sample 0 once, update the metrics; returns the (B, G, H, 3) plans and the
         (B, 1) PDMResult of sample 0 (the callbacks reuse both)."""
         traj = self.plan(batch)
@@ -193,7 +196,9 @@ class ILModule(pl.LightningModule):
 
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
         traj, scores = self._eval_step(batch, self.val_metrics, self.val_guidance_cost)
-        self.val_loss.update(self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size)
+        self.val_loss.update(
+            self.planner.loss(batch, generator=_loss_generator(batch, self.eval_seed))["loss"], batch.batch_size
+        )
         # callbacks (feax.evaluation.ResultsWriter, BEVImageLogger) reuse these plans and scores
         return {"trajectories": traj, "scores": scores}
 

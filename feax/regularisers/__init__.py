@@ -1,5 +1,6 @@
 """regularisers: see base.py for the interface; built-ins register on import."""
-from feax.regularisers.base import Regulariser, REGULARISERS
+
+from feax.regularisers.base import REGULARISERS, Regulariser
 from feax.regularisers.curvature import AdaptiveCurvatureRegulariser  # noqa: F401
 
 __all__ = ["Regulariser", "REGULARISERS"]

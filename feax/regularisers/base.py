@@ -1,4 +1,5 @@
 """Training regularisers on the predicted clean trajectory (metres)."""
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

@@ -4,6 +4,7 @@ FeaXDrive section 4.2 (`shared/specs/feaxdrive.md` section 4, step 7): L_cur = m
 relu(|kappa_i| - kappa_adp_i)^2, plus the official code's lateral-acceleration hinge
 mean_i relu(v_i^2 |kappa_i| - a_lat_max)^2, on the de-normalised clamped x0_hat, in fp32.
 """
+
 from __future__ import annotations
 
 from typing import Sequence

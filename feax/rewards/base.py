@@ -1,4 +1,5 @@
 """Rewards for GRPO post-training: per-trajectory scalars, summed with weights from YAML."""
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

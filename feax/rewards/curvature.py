@@ -3,6 +3,7 @@
 It uses the one curvature estimator of feax (`feax.geometry.curvature`, the paper's section 4.2)
 on the planned poses: a trajectory is feasible when every |kappa_i| <= kappa_adp_i.
 """
+
 from __future__ import annotations
 
 from typing import Literal

@@ -4,6 +4,7 @@ Footprint corners (Pacifica box at each planned pose) are tested against the sce
 polygons (ROADBLOCK, INTERSECTION, CARPARK_AREA) with the strict crossing-number test, the
 same rule as the PDM drivable-area compliance, on the planned poses rather than the simulation.
 """
+
 from __future__ import annotations
 
 from typing import Literal

@@ -6,6 +6,7 @@ satisfies the adaptive curvature bound of section 4.2 (the shared estimator). Pl
 ReCogDrive's code weights them EP 10, TTC 5, comfort 2, with no curvature check. Evaluation
 always uses the standard v1 scorer; only training rewards use these weights.
 """
+
 from __future__ import annotations
 
 from typing import Literal
@@ -60,7 +61,12 @@ class PDMSReward(Reward):
         super().__init__(weight)
         self.cache_references = cache_references
         self._references: dict[str, Tensor] = {}
-        self.weights = {"ep": float(ep_weight), "ttc": float(ttc_weight), "comfort": float(comfort_weight), "ddc": float(ddc_weight)}
+        self.weights = {
+            "ep": float(ep_weight),
+            "ttc": float(ttc_weight),
+            "comfort": float(comfort_weight),
+            "ddc": float(ddc_weight),
+        }
         self.scorer = PDMScorer(dtype=dtype, weights=self.weights, nan_policy="fail", device=device)
         self.curvature_comfort = curvature_comfort
         self.kappa_geo = float(kappa_geo)
@@ -91,13 +97,20 @@ class PDMSReward(Reward):
         comfort = base_comfort
         # the check needs the simulated states, which only exist after scoring: AND it into
         # comfort and re-aggregate (equal to passing it as `extra_comfort`, one simulation)
-        viol = curvature_profile(res.states[..., :2], dt=AGENT_DT, kappa_geo=self.kappa_geo, a_lat_max=self.a_lat_max).violation
+        viol = curvature_profile(
+            res.states[..., :2], dt=AGENT_DT, kappa_geo=self.kappa_geo, a_lat_max=self.a_lat_max
+        ).violation
         if self.curvature_comfort:
             comfort = base_comfort * (~viol).to(base_comfort.dtype)
         pdms = aggregate(res.nc, res.dac, res.ddc, res.ttc, res.ep, comfort, self.weights)
         out_dtype = trajectories.dtype if trajectories.is_floating_point() else torch.float32
         self.diagnostics = {
-            "nc": res.nc, "dac": res.dac, "ddc": res.ddc, "ttc": res.ttc, "ep": res.ep, "comfort": comfort,
+            "nc": res.nc,
+            "dac": res.dac,
+            "ddc": res.ddc,
+            "ttc": res.ttc,
+            "ep": res.ep,
+            "comfort": comfort,
             "pdms": pdms,
             "pdms_v1": aggregate(res.nc, res.dac, res.ddc, res.ttc, res.ep, base_comfort, V1_WEIGHTS),
             "sim_curvature_violation": viol.to(pdms.dtype),

@@ -4,6 +4,7 @@ A step is a Gaussian transition x_{t_prev} ~ N(mean(x_t, x0, t), sigma^2 I) (sig
 deterministic step). Given a stored `prev` a step scores it instead of sampling, which is how
 GRPO re-evaluates a stored chain under the current weights.
 """
+
 from __future__ import annotations
 
 import math

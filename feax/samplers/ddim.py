@@ -4,6 +4,7 @@ With eta > 0 this is FeaXDrive's GRPO policy (`shared/specs/feaxdrive.md` sectio
 sigma_t = eta * sqrt((1 - abar_prev) / (1 - abar_t)) * sqrt(1 - abar_t / abar_prev),
 mean = sqrt(abar_prev) x0 + sqrt(max(0, 1 - abar_prev - sigma^2)) eps(x0).
 """
+
 from __future__ import annotations
 
 import torch
@@ -52,11 +53,15 @@ class DDIMSampler(Sampler):
         """DDIM sigma_t(eta) (no floor)."""
         return eta * ((1 - abar_prev) / (1 - abar_t)).sqrt() * (1 - abar_t / abar_prev).clamp(min=0).sqrt()
 
-    def step(self, x_t, x0, t, t_prev, alphas_cumprod, generator=None, *, eta=None, prev=None, noise=None) -> SamplerStep:
+    def step(
+        self, x_t, x0, t, t_prev, alphas_cumprod, generator=None, *, eta=None, prev=None, noise=None
+    ) -> SamplerStep:
         eta = self.eta if eta is None else float(eta)
         # 1. alpha_bar of both ends; t_prev < 0 is the clean end (alpha_bar = 1)
         abar_t = alphas_cumprod[t].to(x_t.dtype)
-        abar_prev = alphas_cumprod[t_prev].to(x_t.dtype) if t_prev >= 0 else torch.ones((), dtype=x_t.dtype, device=x_t.device)
+        abar_prev = (
+            alphas_cumprod[t_prev].to(x_t.dtype) if t_prev >= 0 else torch.ones((), dtype=x_t.dtype, device=x_t.device)
+        )
         # 2. eps re-derived from the x0 we were given (guided or not)
         eps = eps_from_x0(x_t, x0, abar_t.expand(x_t.shape[0]))
         # 3. DDIM sigma and mean (Song et al. eq. 12)

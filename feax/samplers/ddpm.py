@@ -3,6 +3,7 @@
 The step draws from the forward-process posterior q(x_{t_prev} | x_t, x0), whose exact Gaussian
 log-density it reports.
 """
+
 from __future__ import annotations
 
 import torch
@@ -25,9 +26,13 @@ class DDPMSampler(Sampler):
         self.sigma_min_log_prob = float(sigma_min_log_prob)
         self.log_prob_reduction = log_prob_reduction
 
-    def step(self, x_t, x0, t, t_prev, alphas_cumprod, generator=None, *, eta=None, prev=None, noise=None) -> SamplerStep:
+    def step(
+        self, x_t, x0, t, t_prev, alphas_cumprod, generator=None, *, eta=None, prev=None, noise=None
+    ) -> SamplerStep:
         abar_t = alphas_cumprod[t].to(x_t.dtype)
-        abar_prev = alphas_cumprod[t_prev].to(x_t.dtype) if t_prev >= 0 else torch.ones((), dtype=x_t.dtype, device=x_t.device)
+        abar_prev = (
+            alphas_cumprod[t_prev].to(x_t.dtype) if t_prev >= 0 else torch.ones((), dtype=x_t.dtype, device=x_t.device)
+        )
         # the effective one-jump beta between t_prev and t
         alpha = abar_t / abar_prev
         beta = 1 - alpha
@@ -44,5 +49,7 @@ class DDPMSampler(Sampler):
             prev = mean + sigma * noise
         log_prob = None
         if scored or float(sigma) > 0:
-            log_prob = gaussian_log_prob(prev, mean, sigma.clamp(min=self.sigma_min_log_prob), None, self.log_prob_reduction)
+            log_prob = gaussian_log_prob(
+                prev, mean, sigma.clamp(min=self.sigma_min_log_prob), None, self.log_prob_reduction
+            )
         return SamplerStep(prev=prev, x0=x0, eps=eps, mean=mean, sigma=sigma, log_prob=log_prob)

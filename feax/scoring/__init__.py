@@ -1,4 +1,5 @@
 """Batched NAVSIM v1 PDM scoring: simulation (LQR + bicycle), sub-metrics, PDM-Closed reference."""
+
 from feax.scoring.pdm import PDMResult, PDMScorer, aggregate, normalise_progress
 from feax.scoring.simulator import StateIndex
 

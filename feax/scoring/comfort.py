@@ -4,6 +4,7 @@ Every ``savgol_filter(mode="interp")`` call of the v1 comfort check is a fixed l
 41 samples, built here in closed form (least-squares polynomial fits, scipy >= 1.9 semantics for
 even windows) and applied as one matmul per signal. The tests compare each matrix with scipy.
 """
+
 from __future__ import annotations
 
 import math

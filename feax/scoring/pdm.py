@@ -5,6 +5,7 @@ and scored next to its G proposals (1 + G trajectories per scene, the reference 
 EP is normalised per (reference, proposal) pair, exactly as navsim scores the pair
 [reference, agent]. All scenes of a batch may differ in polygon, agent and centerline counts.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -135,13 +136,20 @@ class PDMScorer:
         if not isinstance(trajectories, Tensor):
             trajectories = torch.as_tensor(trajectories)
         B = len(batch)
-        if trajectories.ndim != 4 or trajectories.shape[0] != B or trajectories.shape[3] != 3 or trajectories.shape[2] < 1:
+        if (
+            trajectories.ndim != 4
+            or trajectories.shape[0] != B
+            or trajectories.shape[3] != 3
+            or trajectories.shape[2] < 1
+        ):
             raise ValueError(
                 f"PDMScorer.score: trajectories must be (B={B}, G, H, 3) poses (x, y, heading) at 0.5 s steps, "
                 f"got shape {tuple(trajectories.shape)}"
             )
         if trajectories.shape[2] != NUM_POSES:
-            raise ValueError(f"PDMScorer.score: expected {NUM_POSES} poses per proposal (t = 0.5 .. 4.0 s), got {trajectories.shape[2]}")
+            raise ValueError(
+                f"PDMScorer.score: expected {NUM_POSES} poses per proposal (t = 0.5 .. 4.0 s), got {trajectories.shape[2]}"
+            )
         return trajectories
 
     def reference_poses(self, batch: SceneBatch) -> Tensor:
@@ -171,7 +179,9 @@ class PDMScorer:
         B, G = trajectories.shape[:2]
         ref = self.reference_poses(batch) if reference is None else reference
         ref41 = pdm_closed_reference_poses(ref.to(dev, self.dtype))  # (B, 41, 3)
-        prop41 = proposal_reference_poses(trajectories.to(dev, self.dtype).reshape(B * G, NUM_POSES, 3)).reshape(B, G, NUM_STATES, 3)
+        prop41 = proposal_reference_poses(trajectories.to(dev, self.dtype).reshape(B * G, NUM_POSES, 3)).reshape(
+            B, G, NUM_STATES, 3
+        )
         poses = torch.cat([ref41[:, None], prop41], 1).reshape(B * (G + 1), NUM_STATES, 3)
         s0 = initial_states(batch.ego_velocity.to(dev, self.dtype), batch.ego_acceleration.to(dev, self.dtype))
         s0 = s0.repeat_interleave(G + 1, 0)
@@ -194,7 +204,9 @@ class PDMScorer:
         trajectories = self._check(batch, trajectories)
         B, G = trajectories.shape[:2]
         if extra_comfort is not None and tuple(extra_comfort.shape) != (B, G):
-            raise ValueError(f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}")
+            raise ValueError(
+                f"PDMScorer.score: extra_comfort must be (B, G) = {(B, G)}, got {tuple(extra_comfort.shape)}"
+            )
         dev = self.device or batch.device
         finite = torch.isfinite(trajectories).flatten(2).all(-1)  # (B, G)
         if not bool(finite.all()):
@@ -213,13 +225,18 @@ class PDMScorer:
         if B <= self.chunk_scenes:
             m = score_states(sbatch, states)
         else:
-            parts = [score_states(sbatch.select(slice(i, i + self.chunk_scenes)), states[i : i + self.chunk_scenes]) for i in range(0, B, self.chunk_scenes)]
+            parts = [
+                score_states(sbatch.select(slice(i, i + self.chunk_scenes)), states[i : i + self.chunk_scenes])
+                for i in range(0, B, self.chunk_scenes)
+            ]
             m = {k: torch.cat([p[k] for p in parts], 0) for k in parts[0]}
         ref = {k: v[:, :1] for k, v in m.items()}
         prop = {k: v[:, 1:] for k, v in m.items()}
         mult = prop["nc"] * prop["dac"]
         ep = normalise_progress(prop["progress_m"], mult, ref["progress_m"], ref["nc"] * ref["dac"])
-        ep_ref = normalise_progress(ref["progress_m"], ref["nc"] * ref["dac"], ref["progress_m"], ref["nc"] * ref["dac"])
+        ep_ref = normalise_progress(
+            ref["progress_m"], ref["nc"] * ref["dac"], ref["progress_m"], ref["nc"] * ref["dac"]
+        )
         comfort = prop["comfort"]
         if extra_comfort is not None:
             comfort = comfort * extra_comfort.to(dev).to(comfort.dtype)
@@ -232,16 +249,32 @@ class PDMScorer:
                 out[k] = torch.where(failed, torch.zeros_like(out[k]), out[k])
         pdms = aggregate(out["nc"], out["dac"], out["ddc"], out["ttc"], out["ep"], out["comfort"], self.weights)
         reference = PDMResult(
-            nc=ref["nc"], dac=ref["dac"], ddc=ref["ddc"], ttc=ref["ttc"], ep=ep_ref, comfort=ref["comfort"],
+            nc=ref["nc"],
+            dac=ref["dac"],
+            ddc=ref["ddc"],
+            ttc=ref["ttc"],
+            ep=ep_ref,
+            comfort=ref["comfort"],
             pdms=aggregate(ref["nc"], ref["dac"], ref["ddc"], ref["ttc"], ep_ref, ref["comfort"], self.weights),
-            progress_m=ref["progress_m"], states=states[:, :1], failed=torch.zeros_like(failed[:, :1]),
-            multiple_lanes=ref["multiple_lanes"], non_drivable=ref["non_drivable"],
-            at_fault_collision=ref["at_fault_collision"], weights=dict(self.weights),
+            progress_m=ref["progress_m"],
+            states=states[:, :1],
+            failed=torch.zeros_like(failed[:, :1]),
+            multiple_lanes=ref["multiple_lanes"],
+            non_drivable=ref["non_drivable"],
+            at_fault_collision=ref["at_fault_collision"],
+            weights=dict(self.weights),
         )
         return PDMResult(
-            **out, pdms=pdms, progress_m=prop["progress_m"], states=states[:, 1:], failed=failed,
-            multiple_lanes=prop["multiple_lanes"], non_drivable=prop["non_drivable"],
-            at_fault_collision=prop["at_fault_collision"] & ~failed, reference=reference, weights=dict(self.weights),
+            **out,
+            pdms=pdms,
+            progress_m=prop["progress_m"],
+            states=states[:, 1:],
+            failed=failed,
+            multiple_lanes=prop["multiple_lanes"],
+            non_drivable=prop["non_drivable"],
+            at_fault_collision=prop["at_fault_collision"] & ~failed,
+            reference=reference,
+            weights=dict(self.weights),
         )
 
     __call__ = score

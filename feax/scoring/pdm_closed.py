@@ -9,6 +9,7 @@ The scene format carries the route centerline and the starting lane's speed limi
 12.2.1-12.2.4 (route correction, Dijkstra over lanes) are taken as given. The IDM unroll is a
 small sequential loop per scene and runs in numpy; the scoring of all proposals is batched.
 """
+
 from __future__ import annotations
 
 import math
@@ -173,7 +174,11 @@ def _forecast(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     boxes[..., 0] += (sign * speed)[None] * fwd[None, :, 0] * t[:, None]
     boxes[..., 1] += (sign * speed)[None] * fwd[None, :, 1] * t[:, None]
     ego = _corners(np.array(RAC), np.array(0.0), np.array(0.0), HL, HW)
-    collided = _sat(ego[None], _corners(b0[:, 0], b0[:, 1], b0[:, 2], b0[:, 3] / 2, b0[:, 4] / 2)) if len(b0) else np.zeros(0, bool)
+    collided = (
+        _sat(ego[None], _corners(b0[:, 0], b0[:, 1], b0[:, 2], b0[:, 3] / 2, b0[:, 4] / 2))
+        if len(b0)
+        else np.zeros(0, bool)
+    )
     return boxes, types, speed, b0[:, 2] + np.where(sign < 0, math.pi, 0.0), collided
 
 
@@ -277,8 +282,12 @@ def _forecast_batch(batch: SceneBatch, fcs: Sequence[tuple]) -> SceneBatch:
         vel[b, :k, 0] = sp
     t = torch.from_numpy
     fb = batch.replace(
-        agent_boxes=t(boxes), agent_valid=t(valid), agent_types=t(types), agent_velocity=t(vel),
-        agent_ids=torch.zeros(B, n, dtype=torch.long), agent_mask=t(types >= 0),
+        agent_boxes=t(boxes),
+        agent_valid=t(valid),
+        agent_types=t(types),
+        agent_velocity=t(vel),
+        agent_ids=torch.zeros(B, n, dtype=torch.long),
+        agent_mask=t(types >= 0),
     )
     return fb
 

@@ -18,6 +18,7 @@ Two exact reformulations keep it fast without changing the maths:
 The plain per-trajectory numpy transcription in `tests/scoring/reference_impl.py` (explicit
 matrices, ``pinv``, sequential composition) checks these against the spec to 1e-9.
 """
+
 from __future__ import annotations
 
 import math
@@ -127,7 +128,11 @@ def proposal_reference_poses(trajectories: Tensor) -> Tensor:
     zero = trajectories.new_zeros(M, 1, 3)
     poses = torch.cat([zero, trajectories], 1)
     heading = normalize_angle(poses[..., 2])
-    knots = PROPOSAL_KNOTS_US if trajectories.shape[1] == 8 else np.arange(trajectories.shape[1] + 1, dtype=np.int64) * 500_000
+    knots = (
+        PROPOSAL_KNOTS_US
+        if trajectories.shape[1] == 8
+        else np.arange(trajectories.shape[1] + 1, dtype=np.int64) * 500_000
+    )
     xy, th = interpolate_states(knots, poses[..., :2], heading)
     return torch.cat([xy, th.unsqueeze(-1)], -1)
 
@@ -315,7 +320,9 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
         omega_new = vx_new * torch.tan(steer_new) / WHEEL_BASE
         alpha_new = (omega_new - omega) / DT
         zero = torch.zeros_like(x)
-        out.append(torch.stack([x_new, y_new, th_new, vx_new, zero, a_new, zero, steer_new, sr_new, omega_new, alpha_new], -1))
+        out.append(
+            torch.stack([x_new, y_new, th_new, vx_new, zero, a_new, zero, steer_new, sr_new, omega_new, alpha_new], -1)
+        )
         x, y, th, vx, ax, steer, omega = x_new, y_new, th_new, vx_new, a_new, steer_new, omega_new
     return torch.stack(out, 1)
 

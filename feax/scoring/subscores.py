@@ -6,6 +6,7 @@ layout): ego-area flags, NC, TTC, DAC, DDC, raw progress and comfort, `score_sta
 of them, EP normalisation and the weighted aggregate. `feax.scoring.pdm.PDMScorer` and the
 PDM-Closed reference planner (`feax.scoring.pdm_closed`) both score with these.
 """
+
 from __future__ import annotations
 
 import math
@@ -61,7 +62,13 @@ def normalise_progress(raw: Tensor, multiplier: Tensor, raw_ref: Tensor, multipl
 
 
 def aggregate(
-    nc: Tensor, dac: Tensor, ddc: Tensor, ttc: Tensor, ep: Tensor, comfort: Tensor, weights: Mapping[str, float] = V1_WEIGHTS
+    nc: Tensor,
+    dac: Tensor,
+    ddc: Tensor,
+    ttc: Tensor,
+    ep: Tensor,
+    comfort: Tensor,
+    weights: Mapping[str, float] = V1_WEIGHTS,
 ) -> Tensor:
     """The v1 aggregation: NC * DAC * (weighted mean of EP, TTC, C, DDC).
 
@@ -117,12 +124,20 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     types = batch.polygon_types
     corner_pts = torch.stack([px, py], -1).reshape(B, G * T * 4, 2)
     # the footprint corners bound every query point (centre, rear axle)
-    index = PolygonIndex(polys, torch.where(batch.polygon_mask, batch.polygon_num_vertices, 0), region=(corner_pts.amin(1), corner_pts.amax(1)))
+    index = PolygonIndex(
+        polys,
+        torch.where(batch.polygon_mask, batch.polygon_num_vertices, 0),
+        region=(corner_pts.amin(1), corner_pts.amax(1)),
+    )
     corners, pidx = index.contains(corner_pts, batch.polygon_mask)
     corners = corners.reshape(B, G, T, 4, -1)
-    ctype = torch.where(pidx >= 0, torch.gather(types, 1, pidx.clamp(min=0)), torch.full_like(pidx, -1))[:, None, None, None, :]
+    ctype = torch.where(pidx >= 0, torch.gather(types, 1, pidx.clamp(min=0)), torch.full_like(pidx, -1))[
+        :, None, None, None, :
+    ]
     lane = (ctype == PolygonType.LANE) | (ctype == PolygonType.LANE_CONNECTOR)
-    drivable = (ctype == PolygonType.ROADBLOCK) | (ctype == PolygonType.INTERSECTION) | (ctype == PolygonType.CARPARK_AREA)
+    drivable = (
+        (ctype == PolygonType.ROADBLOCK) | (ctype == PolygonType.INTERSECTION) | (ctype == PolygonType.CARPARK_AREA)
+    )
     lane_corner = corners & lane
     n_lanes_touched = lane_corner.any(-2).sum(-1)
     any_full_lane = lane_corner.all(-2).any(-1)
@@ -208,7 +223,9 @@ def time_to_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     if N == 0:
         return states.new_ones(B, G)
     S = len(TTC_OFFSETS)
-    t_idx = torch.arange(T, device=states.device)[:, None] + torch.tensor(TTC_OFFSETS, device=states.device)[None, :]  # (T, S)
+    t_idx = (
+        torch.arange(T, device=states.device)[:, None] + torch.tensor(TTC_OFFSETS, device=states.device)[None, :]
+    )  # (T, S)
     boxes = batch.agent_boxes.to(dtype)[:, t_idx]  # (B, T, S, N, 5)
     valid = (batch.agent_valid[:, t_idx] & batch.agent_mask[:, None, None, :])[:, None]  # (B, 1, T, S, N)
     x, y, th = states[..., 0], states[..., 1], states[..., 2]
@@ -220,7 +237,16 @@ def time_to_collision(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     cy = (y + REAR_AXLE_TO_CENTER * s)[..., None] + shift * s[..., None]
     center = torch.stack([cx, cy], -1)[..., None, :]  # (B, G, T, O, 1, 2)
     a_xy = boxes[:, None, ..., :2]  # (B, 1, T, O, N, 2)
-    hit = boxes_overlap(center, th[..., None, None], EGO_HALF_LENGTH, EGO_HALF_WIDTH, a_xy, boxes[:, None, ..., 2], boxes[:, None, ..., 3] / 2, boxes[:, None, ..., 4] / 2)
+    hit = boxes_overlap(
+        center,
+        th[..., None, None],
+        EGO_HALF_LENGTH,
+        EGO_HALF_WIDTH,
+        a_xy,
+        boxes[:, None, ..., 2],
+        boxes[:, None, ..., 3] / 2,
+        boxes[:, None, ..., 4] / 2,
+    )
     hit = hit & valid & (speed >= TTC_MIN_SPEED)[..., None, None]
     rear_xy = torch.stack([x, y], -1)[..., None, None, :]
     angle = _rel_angle(rear_xy, c[..., None, None], s[..., None, None], a_xy)
@@ -263,7 +289,9 @@ def collision_metrics(batch: SceneBatch, states: Tensor, flags: dict[str, Tensor
     x, y, th = states[..., 0], states[..., 1], states[..., 2]
     c, s = torch.cos(th), torch.sin(th)
     speed = torch.hypot(states[..., StateIndex.VELOCITY_X], states[..., StateIndex.VELOCITY_Y])
-    shift = speed[..., None] * torch.tensor([0.1 * o for o in TTC_OFFSETS], dtype=dtype, device=dev)  # (B, G, T, O): O = len(TTC_OFFSETS)
+    shift = speed[..., None] * torch.tensor(
+        [0.1 * o for o in TTC_OFFSETS], dtype=dtype, device=dev
+    )  # (B, G, T, O): O = len(TTC_OFFSETS)
     pcx = (x + REAR_AXLE_TO_CENTER * c)[..., None] + shift * c[..., None]
     pcy = (y + REAR_AXLE_TO_CENTER * s)[..., None] + shift * s[..., None]
     # -- scene-level filter: agents whose centre ever comes near the box of all ego centres
@@ -382,8 +410,12 @@ def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
     B, G = states.shape[:2]
     ends = states[:, :, [0, -1]]  # (B, G, 2, 11)
     th = ends[..., 2]
-    c = torch.stack([ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1)
-    proj = project_to_polyline(c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask).arc_length
+    c = torch.stack(
+        [ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1
+    )
+    proj = project_to_polyline(
+        c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask
+    ).arc_length
     proj = proj.reshape(B, G, 2)
     return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
 

@@ -6,39 +6,40 @@ as they are, :func:`to_rgb` converts for loggers). The BEV is drawn in the t0 re
 with x (forward) pointing up and y (left) pointing left, so the picture reads like a driver's
 view from above.
 """
+
 from feax.viz.bev import (
+    AGENT_COLOURS,
     BACKGROUND,
-    DRIVABLE,
     CARPARK,
-    INTERSECTION,
-    LANE_EDGE,
-    ROUTE_FILL,
     CENTERLINE,
+    CURVATURE_MARK,
+    DRIVABLE,
     EGO,
     EXPERT,
+    INTERSECTION,
+    LANE_EDGE,
     PLAN,
     PLAN_VIOLATION,
-    CURVATURE_MARK,
-    UNGUIDED,
-    X0_STEPS,
-    AGENT_COLOURS,
+    ROUTE_FILL,
     STATIC_COLOUR,
     TEXT,
+    UNGUIDED,
+    X0_STEPS,
     BEVView,
-    SceneArrays,
     PlanViolations,
+    SceneArrays,
     plan_violations,
     render_scene,
+    save_png,
     tile,
     to_rgb,
-    save_png,
 )
 from feax.viz.plots import (
     PALETTE,
     plot_curvature_vs_speed,
     plot_grouped_bars,
-    plot_subscores,
     plot_speed_buckets,
+    plot_subscores,
 )
 
 __all__ = [

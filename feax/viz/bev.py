@@ -5,6 +5,7 @@ as they are, :func:`to_rgb` converts for loggers). The BEV is drawn in the t0 re
 with x (forward) pointing up and y (left) pointing left, so the picture reads like a driver's
 view from above.
 """
+
 from __future__ import annotations
 
 import math
@@ -215,7 +216,9 @@ def plan_violations(scene: "Scene | SceneBatch | SceneArrays", plan: np.ndarray,
 # --------------------------------------------------------------------------------------------
 # BEV scene rendering
 # --------------------------------------------------------------------------------------------
-def _poly(img: np.ndarray, view: BEVView, xy: np.ndarray, colour, thickness: int = 1, closed: bool = False, aa: bool = True) -> None:
+def _poly(
+    img: np.ndarray, view: BEVView, xy: np.ndarray, colour, thickness: int = 1, closed: bool = False, aa: bool = True
+) -> None:
     if len(xy) < 2:
         return
     pts = view.to_int_pixels(xy[:, :2]).reshape(-1, 1, 2)
@@ -237,7 +240,9 @@ def _dashed(img: np.ndarray, view: BEVView, xy: np.ndarray, colour, dash_m: floa
         t += 2 * dash_m
 
 
-def _text(img: np.ndarray, text: str, org: tuple[int, int], colour=TEXT, scale: float = 0.42, thickness: int = 1) -> None:
+def _text(
+    img: np.ndarray, text: str, org: tuple[int, int], colour=TEXT, scale: float = 0.42, thickness: int = 1
+) -> None:
     # a dark, half-transparent box keeps text readable over any layer
     (tw, th), base = cv2.getTextSize(text, _FONT, scale, thickness)
     x, y = org
@@ -371,7 +376,14 @@ def render_scene(
             bad = viol is not None and bool(viol.pose_off_road[h])
             # exact colours without anti-aliasing: the plan's pixels are findable
             cv2.polylines(img, [feet[h]], True, PLAN_VIOLATION if bad else PLAN, 2 if bad else 1, cv2.LINE_8)
-        cv2.polylines(img, [view.to_int_pixels(np.concatenate([np.zeros((1, 2)), pl[:, :2]])).reshape(-1, 1, 2)], False, PLAN, 2, cv2.LINE_8)
+        cv2.polylines(
+            img,
+            [view.to_int_pixels(np.concatenate([np.zeros((1, 2)), pl[:, :2]])).reshape(-1, 1, 2)],
+            False,
+            PLAN,
+            2,
+            cv2.LINE_8,
+        )
         for h, p in enumerate(view.to_int_pixels(pl[:, :2])):
             cv2.circle(img, tuple(int(v) for v in p), 3, PLAN, -1, cv2.LINE_8)
             if viol is not None and viol.curvature_excess[h]:
@@ -382,7 +394,12 @@ def render_scene(
     # caption
     lines = [title or s.token, f"v0 {s.speed:.1f} m/s"]
     if info:
-        lines.append("  ".join(f"{k} {v:.3g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k} {v}" for k, v in info.items()))
+        lines.append(
+            "  ".join(
+                f"{k} {v:.3g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k} {v}"
+                for k, v in info.items()
+            )
+        )
     for i, line in enumerate(lines):
         _text(img, line, (6, 16 + 16 * i))
     if flags:

@@ -2,6 +2,7 @@
 
 Images are ``(H, W, 3)`` uint8 BGR arrays, as the BEV drawings (`feax.viz.bev`).
 """
+
 from __future__ import annotations
 
 import math
@@ -14,7 +15,15 @@ import numpy as np
 from feax.geometry.curvature import A_LAT_MAX, KAPPA_GEO
 from feax.viz.bev import _FONT
 
-PALETTE = ((200, 120, 40), (60, 160, 240), (80, 180, 80), (60, 60, 220), (180, 100, 180), (40, 190, 200), (140, 140, 140))
+PALETTE = (
+    (200, 120, 40),
+    (60, 160, 240),
+    (80, 180, 80),
+    (60, 60, 220),
+    (180, 100, 180),
+    (40, 190, 200),
+    (140, 140, 140),
+)
 
 
 @dataclass
@@ -46,7 +55,15 @@ class _Axes:
         v = y1 - (np.asarray(y, np.float64) - self.ylim[0]) / (self.ylim[1] - self.ylim[0]) * (y1 - y0)
         return np.stack([u, v], -1)
 
-    def frame(self, title: str, xlabel: str, ylabel: str, xticks: Sequence[float] | None = None, yticks: Sequence[float] | None = None, xticklabels: Sequence[str] | None = None) -> None:
+    def frame(
+        self,
+        title: str,
+        xlabel: str,
+        ylabel: str,
+        xticks: Sequence[float] | None = None,
+        yticks: Sequence[float] | None = None,
+        xticklabels: Sequence[str] | None = None,
+    ) -> None:
         x0, y0, x1, y1 = self.box
         xticks = _nice_ticks(*self.xlim) if xticks is None else xticks
         yticks = _nice_ticks(*self.ylim) if yticks is None else yticks
@@ -131,10 +148,18 @@ def plot_curvature_vs_speed(
     kabs = np.abs(np.asarray(kappa, np.float64).ravel())
     if speed.shape != kabs.shape:
         raise ValueError(f"speed {speed.shape} and kappa {kabs.shape} differ in length")
-    vmax = max_speed if max_speed is not None else max(5.0, float(np.percentile(speed, 99.5)) * 1.05 if speed.size else 5.0)
+    vmax = (
+        max_speed
+        if max_speed is not None
+        else max(5.0, float(np.percentile(speed, 99.5)) * 1.05 if speed.size else 5.0)
+    )
     # curvatures far above the geometric bound (collapsed or zig-zag plans) would squash the
     # plot: the default axis stops at 4 kappa_geo and such points sit on its top edge
-    kmax = max_kappa if max_kappa is not None else min(4.0 * kappa_geo, max(2.0 * kappa_geo, float(np.percentile(kabs, 99.5)) * 1.05 if kabs.size else 0.0))
+    kmax = (
+        max_kappa
+        if max_kappa is not None
+        else min(4.0 * kappa_geo, max(2.0 * kappa_geo, float(np.percentile(kabs, 99.5)) * 1.05 if kabs.size else 0.0))
+    )
     ax = _Axes(size[1], size[0], (0.0, vmax), (0.0, kmax))
     ax.frame(title, "speed (m/s)", "|curvature| (1/m)")
     bound = np.minimum(kappa_geo, a_lat_max / (speed * speed + 1e-6))
@@ -172,7 +197,9 @@ def plot_grouped_bars(
         (H, W, 3) uint8 BGR image.
     """
     names = list(series)
-    vals = np.array([[np.nan if v is None else float(v) for v in series[n]] for n in names], np.float64).reshape(len(names), -1)
+    vals = np.array([[np.nan if v is None else float(v) for v in series[n]] for n in names], np.float64).reshape(
+        len(names), -1
+    )
     if vals.shape[1] != len(groups):
         raise ValueError(f"every series needs {len(groups)} values, got {vals.shape[1]}")
     finite = vals[np.isfinite(vals)]
@@ -191,13 +218,24 @@ def plot_grouped_bars(
             cv2.rectangle(ax.img, (int(round(u0)), int(round(v1))), (int(round(u1)) - 1, int(round(v0))), colour, -1)
             lab = value_format.format(v)
             (tw, _), _ = cv2.getTextSize(lab, _FONT, 0.33, 1)
-            cv2.putText(ax.img, lab, (int(round((u0 + u1) / 2 - tw / 2)), int(round(v1)) - 3), _FONT, 0.33, (30, 30, 30), 1, cv2.LINE_AA)
+            cv2.putText(
+                ax.img,
+                lab,
+                (int(round((u0 + u1) / 2 - tw / 2)), int(round(v1)) - 3),
+                _FONT,
+                0.33,
+                (30, 30, 30),
+                1,
+                cv2.LINE_AA,
+            )
     if len(names) > 1 or names and names[0]:
         ax.legend([(n, PALETTE[i % len(PALETTE)]) for i, n in enumerate(names)])
     return ax.img
 
 
-def plot_subscores(runs: Mapping[str, Mapping[str, float]], keys: Sequence[str] = ("nc", "dac", "ttc", "comfort", "ep", "pdms")) -> np.ndarray:
+def plot_subscores(
+    runs: Mapping[str, Mapping[str, float]], keys: Sequence[str] = ("nc", "dac", "ttc", "comfort", "ep", "pdms")
+) -> np.ndarray:
     """PDMS subscore bars per run (values in [0, 1], drawn as percentages).
 
     Args:
@@ -206,10 +244,19 @@ def plot_subscores(runs: Mapping[str, Mapping[str, float]], keys: Sequence[str] 
     """
     labels = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "ttc": "TTC", "comfort": "C", "ep": "EP", "pdms": "PDMS"}
     series = {name: [100.0 * float(r.get(k, float("nan"))) for k in keys] for name, r in runs.items()}
-    return plot_grouped_bars([labels.get(k, k) for k in keys], series, title="PDMS subscores", ylabel="score (%)", ymax=110.0, value_format="{:.1f}")
+    return plot_grouped_bars(
+        [labels.get(k, k) for k in keys],
+        series,
+        title="PDMS subscores",
+        ylabel="score (%)",
+        ymax=110.0,
+        value_format="{:.1f}",
+    )
 
 
-def plot_speed_buckets(runs: Mapping[str, Mapping[str, float]], title: str = "curvature violations by t0 speed") -> np.ndarray:
+def plot_speed_buckets(
+    runs: Mapping[str, Mapping[str, float]], title: str = "curvature violations by t0 speed"
+) -> np.ndarray:
     """Violation counts per speed bucket, one bar per run.
 
     Args:

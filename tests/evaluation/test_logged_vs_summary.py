@@ -5,6 +5,7 @@ The module plans known trajectories (expert, off-road swerve, into a standing ca
 hairpin, a crawl) so that every failure cause, both speed buckets and both violations occur; the
 expected counts are recomputed here from the per-scene rows with plain Python.
 """
+
 import json
 import math
 
@@ -48,8 +49,17 @@ class PlannedModule(ILModule):
 
 def scenes():
     car = [AgentSpec(x=12.0, y=0.0, speed=0.0, track_id=1)]
-    specs = [("ok0", 10.0, ()), ("ok1", 1.0, ()), ("off0", 10.0, ()), ("off1", 1.5, ()), ("car0", 10.0, car),
-             ("car1", 8.0, car), ("both0", 10.0, car), ("hairpin0", 1.0, ()), ("ok2", 6.0, ())]
+    specs = [
+        ("ok0", 10.0, ()),
+        ("ok1", 1.0, ()),
+        ("off0", 10.0, ()),
+        ("off1", 1.5, ()),
+        ("car0", 10.0, car),
+        ("car1", 8.0, car),
+        ("both0", 10.0, car),
+        ("hairpin0", 1.0, ()),
+        ("ok2", 6.0, ()),
+    ]
     return [straight_road_scene(tok, speed=v, agents=list(a)) for tok, v, a in specs]
 
 
@@ -58,12 +68,21 @@ def test_logged_metrics_equal_the_summary_and_plans_are_scored_once(tmp_path, mo
     score = PDMScorer.score
     monkeypatch.setattr(PDMScorer, "score", lambda self, *a, **k: calls.append(1) or score(self, *a, **k))
     torch.manual_seed(0)
-    planner = DiffusionPlanner(MLPDenoiser(width=16, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)])
+    planner = DiffusionPlanner(
+        MLPDenoiser(width=16, depth=1, token_dim=16), encoders=[EgoStatusEncoder(out_dim=16, hidden=16)]
+    )
     module = PlannedModule(planner)
     writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=0, plots=False)
     loader = DataLoader(scenes(), batch_size=4, collate_fn=collate_scenes)
-    trainer = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, default_root_dir=str(tmp_path), callbacks=[writer])
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+        callbacks=[writer],
+    )
     trainer.test(module, loader, verbose=False)
     assert len(calls) == len(loader)  # once per batch: for the metric and the report alike
 
@@ -97,5 +116,9 @@ def test_logged_metrics_equal_the_summary_and_plans_are_scored_once(tmp_path, mo
     for b in summary["speed_buckets"]:
         tag = tags[b["bucket"]]
         assert b["scenes"] > 0 and logged[f"test/plans_{tag}"] == b["scenes"]
-        assert logged[f"test/curvature_violation_rate_{tag}"] == pytest.approx(b["curvature_violations"] / b["scenes"], abs=1e-6)
-        assert logged[f"test/drivable_violation_rate_{tag}"] == pytest.approx(b["drivable_violations"] / b["scenes"], abs=1e-6)
+        assert logged[f"test/curvature_violation_rate_{tag}"] == pytest.approx(
+            b["curvature_violations"] / b["scenes"], abs=1e-6
+        )
+        assert logged[f"test/drivable_violation_rate_{tag}"] == pytest.approx(
+            b["drivable_violations"] / b["scenes"], abs=1e-6
+        )

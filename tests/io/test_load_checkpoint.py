@@ -1,4 +1,5 @@
 """feax.io.load_checkpoint: weights only, with the allow-list a Lightning checkpoint needs."""
+
 import pathlib
 
 import pytest
@@ -16,7 +17,11 @@ class Payload:
 
 def test_a_checkpoint_with_paths_in_its_hyperparameters_loads(tmp_path):
     state = {"layer.weight": torch.arange(4.0).reshape(2, 2)}
-    ckpt = {"state_dict": state, "epoch": 3, "hyper_parameters": {"root": pathlib.Path("/data/x"), "betas": (0.9, 0.95)}}
+    ckpt = {
+        "state_dict": state,
+        "epoch": 3,
+        "hyper_parameters": {"root": pathlib.Path("/data/x"), "betas": (0.9, 0.95)},
+    }
     torch.save(ckpt, tmp_path / "a.ckpt")
     back = load_checkpoint(tmp_path / "a.ckpt")
     torch.testing.assert_close(back["state_dict"]["layer.weight"], state["layer.weight"])

@@ -4,6 +4,7 @@ Frames: "global" is the source's map frame (UTM for nuPlan, the scenario's local
 CommonRoad); "rel" is the scene format's t0 rear-axle frame. All global arithmetic is float64;
 results are cast to float32 only after the shift into rel (UTM northings do not fit float32).
 """
+
 from __future__ import annotations
 
 import csv
@@ -149,7 +150,9 @@ class PolygonSet:
         }
 
 
-def driving_command_from_centerline(centerline_rel: np.ndarray, lookahead_m: float = 20.0, threshold_m: float = 2.0) -> np.ndarray:
+def driving_command_from_centerline(
+    centerline_rel: np.ndarray, lookahead_m: float = 20.0, threshold_m: float = 2.0
+) -> np.ndarray:
     """OpenScene's rule (navsim-data §2.5 steps 5-6) on a rel-frame centerline (ego at the origin).
 
     Project the ego onto the centerline (arc length s), take the pose at s + `lookahead_m`,
@@ -193,12 +196,16 @@ def expert_drivable_violations(scene: Scene) -> list[float]:
     times = np.concatenate([np.arange(-3, 1) * 0.5, np.arange(1, 9) * 0.5])
     corners = ego_footprint(torch.from_numpy(poses))  # (12, 4, 2)
     drivable = batch.polygon_mask & torch.isin(batch.polygon_types, torch.tensor(PolygonType.DRIVABLE))
-    inside = points_in_polygons(corners.reshape(1, -1, 2).to(batch.polygons.dtype), batch.polygons, drivable)  # (1, 48, P)
+    inside = points_in_polygons(
+        corners.reshape(1, -1, 2).to(batch.polygons.dtype), batch.polygons, drivable
+    )  # (1, 48, P)
     ok = inside.any(-1).reshape(len(poses), 4).all(-1).numpy()
     return [float(t) for t, good in zip(times, ok) if not good]
 
 
-def write_converted(path: str | os.PathLike, scenes: Sequence[Scene], camera_paths: Sequence[Sequence[str]] | None = None) -> Path:
+def write_converted(
+    path: str | os.PathLike, scenes: Sequence[Scene], camera_paths: Sequence[Sequence[str]] | None = None
+) -> Path:
     """Write scenes as one shard (validated, atomic), with the optional `camera_paths` key.
 
     `camera_paths`: per scene, 8 image paths in `CAMERA_CHANNELS` order (relative to the
@@ -278,7 +285,16 @@ def _run_one(args: tuple) -> dict:
         return {"unit": str(unit), "converted": [], "skipped": [], "error": f"{type(exc).__name__}: {exc}"}
 
 
-def run_conversion(units: Sequence, fn, out_dir: str | os.PathLike, workers: int = 1, desc: str = "convert", overwrite: bool = False, unit_name=str, **kwargs) -> dict:
+def run_conversion(
+    units: Sequence,
+    fn,
+    out_dir: str | os.PathLike,
+    workers: int = 1,
+    desc: str = "convert",
+    overwrite: bool = False,
+    unit_name=str,
+    **kwargs,
+) -> dict:
     """Convert each unit with `fn(unit, out_dir=..., **kwargs) -> report`, skipping finished ones.
 
     A unit is finished when its report (`<out>/<unit>.report.json`) exists; `fn` writes the

@@ -4,6 +4,7 @@ constant-velocity extrapolation (NAVSIM navtest: human 94.8, constant velocity 2
 The three are scored with the project's NAVSIM-v1 scorer (`feax.scoring.PDMScorer`) against
 each scene's PDM-Closed reference (computed on the fly where a scene has none).
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -51,7 +52,9 @@ def baseline_scores(scenes: Sequence[Scene], batch_size: int = 32) -> dict[str, 
             ],
             1,
         )
-        res = scorer.score(batch.replace(reference_trajectory=ref, has_reference=torch.ones(len(part), dtype=torch.bool)), props)
+        res = scorer.score(
+            batch.replace(reference_trajectory=ref, has_reference=torch.ones(len(part), dtype=torch.bool)), props
+        )
         for c in cols:
             v = getattr(res, c)
             for g, b in enumerate(BASELINES):
@@ -73,5 +76,7 @@ def summarise(scores: dict[str, dict[str, np.ndarray]]) -> str:
     lines += ["", "| scene type | n | " + " | ".join(scores) + " |", "|---|---" + "|---" * len(scores) + "|"]
     for k in kinds:
         m = next(iter(scores.values()))["kind"] == k
-        lines.append(f"| {k} | {int(m.sum())} | " + " | ".join(f"{d['pdms'][m].mean():.3f}" for d in scores.values()) + " |")
+        lines.append(
+            f"| {k} | {int(m.sum())} | " + " | ".join(f"{d['pdms'][m].mean():.3f}" for d in scores.values()) + " |"
+        )
     return "\n".join(lines)

@@ -7,6 +7,7 @@ shards are written byte-deterministically, so the same seed gives the same bytes
 and with any number of worker processes. The manifest is rewritten after every shard; a rerun
 skips shards whose file matches the manifest checksum (resume after interruption).
 """
+
 from __future__ import annotations
 
 import math
@@ -66,9 +67,10 @@ def shard_plan(sizes: dict[str, int], shard_size: int) -> list[tuple[str, int, i
     return plan
 
 
-def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True) -> tuple[list[Scene], int, Counter]:
+def generate_shard_scenes(
+    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True
+) -> tuple[list[Scene], int, Counter]:
     """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons."""
-
 
     torch.set_num_threads(1)
     ranges = _ranges(split)
@@ -92,7 +94,9 @@ def generate_shard_scenes(seed: int, split: str, shard: int, count: int, shard_s
             drafts += 1
             rng = np.random.default_rng([seed, code, slot, attempt + 1])
             try:
-                scene, _ = generate_scene(rng, token, ranges, kind=kind, log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}")
+                scene, _ = generate_scene(
+                    rng, token, ranges, kind=kind, log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}"
+                )
             except Rejected as exc:
                 reasons[exc.reason] += 1
                 continue
@@ -121,7 +125,11 @@ def _work(task: tuple) -> dict:
     scenes, drafts, reasons = generate_shard_scenes(seed, split, shard, count, shard_size, with_reference)
     rel = f"{split}/shard-{shard:05d}.npz"
     path = write_shard(Path(out) / rel, scenes)
-    return {"split": split, "shard": shard, "entry": ShardEntry(rel, len(scenes), sha256_file(path), drafts, dict(sorted(reasons.items())))}
+    return {
+        "split": split,
+        "shard": shard,
+        "entry": ShardEntry(rel, len(scenes), sha256_file(path), drafts, dict(sorted(reasons.items()))),
+    }
 
 
 def _init_worker() -> None:
@@ -170,13 +178,27 @@ def generate_dataset(
         raise ValueError(f"reference_splits: unknown split(s) {bad}; splits are {', '.join(SPLITS)}")
     config = {"reference_splits": ref_splits, "scene_mix": _mix(), "max_attempts": MAX_ATTEMPTS}
     old = read_manifest(out)
-    if old is not None and (old.seed != seed or old.generator_version != GENERATOR_VERSION or old.shard_size != shard_size or old.config.get("reference_splits") != ref_splits):
+    if old is not None and (
+        old.seed != seed
+        or old.generator_version != GENERATOR_VERSION
+        or old.shard_size != shard_size
+        or old.config.get("reference_splits") != ref_splits
+    ):
         raise DatasetIntegrityError(
             f"{out}: holds a dataset with seed {old.seed}, generator version {old.generator_version}, shard size "
             f"{old.shard_size}, reference splits {old.config.get('reference_splits')}; asked for seed {seed}, version "
             f"{GENERATOR_VERSION}, shard size {shard_size}, reference splits {ref_splits}: use another --out folder or delete this one"
         )
-    man = Manifest(GENERATOR, GENERATOR_VERSION, FORMAT_VERSION, seed, shard_size, {s: int(sizes.get(s, 0)) for s in SPLITS if s in sizes}, {}, config)
+    man = Manifest(
+        GENERATOR,
+        GENERATOR_VERSION,
+        FORMAT_VERSION,
+        seed,
+        shard_size,
+        {s: int(sizes.get(s, 0)) for s in SPLITS if s in sizes},
+        {},
+        config,
+    )
     # resume: keep finished shards whose bytes still match
     done: dict[tuple[str, int], ShardEntry] = {}
     if old is not None:
@@ -201,9 +223,15 @@ def generate_dataset(
     total = sum(c for _, _, c in plan)
     bar = None
     if progress:
-
-        bar = tqdm(total=total, initial=sum(e.count for e in done.values()), unit="scene", desc=f"feax generate {out.name}", dynamic_ncols=True)
+        bar = tqdm(
+            total=total,
+            initial=sum(e.count for e in done.values()),
+            unit="scene",
+            desc=f"feax generate {out.name}",
+            dynamic_ncols=True,
+        )
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
+
     def finish(r: dict) -> None:
         record(r["split"], r["shard"], r["entry"])
         if bar is not None:
@@ -216,7 +244,6 @@ def generate_dataset(
             for r in map(_work, todo):
                 finish(r)
         else:
-
             ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
             with ctx.Pool(n_workers, initializer=_init_worker) as pool:
                 for r in pool.imap_unordered(_work, todo):
@@ -248,4 +275,10 @@ def rejection_summary(man: Manifest, split: str | None = None) -> dict:
             n += e.count
             reasons.update(e.rejected)
     rej = sum(reasons.values())
-    return {"drafts": drafts, "accepted": n, "rejected": rej, "rate_percent": 100.0 * rej / max(1, drafts), "reasons": dict(reasons)}
+    return {
+        "drafts": drafts,
+        "accepted": n,
+        "rejected": rej,
+        "rate_percent": 100.0 * rej / max(1, drafts),
+        "reasons": dict(reasons),
+    }

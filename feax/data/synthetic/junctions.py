@@ -1,4 +1,5 @@
 """Procedural 4-way and T intersections and car parks (builders of `feax.data.synthetic.maps`)."""
+
 from __future__ import annotations
 
 import math
@@ -30,7 +31,9 @@ from feax.types import PolygonType
 # --------------------------------------------------------------------------------------------
 # Intersections: 4-way and T
 # --------------------------------------------------------------------------------------------
-def _fillet(center: np.ndarray, radius: float, d_from: np.ndarray, d_to: np.ndarray, max_seg_deg: float = 6.0) -> np.ndarray:
+def _fillet(
+    center: np.ndarray, radius: float, d_from: np.ndarray, d_to: np.ndarray, max_seg_deg: float = 6.0
+) -> np.ndarray:
     """Arc points around `center` from direction d_from to d_to (the short way)."""
     a0 = math.atan2(d_from[1], d_from[0])
     a1 = math.atan2(d_to[1], d_to[0])
@@ -160,7 +163,9 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
             continue
         for ji2, jo2, pth in pths:
             opp = abs(((ai - a_in) % (2 * math.pi)) - math.pi) < 1e-6
-            make = (lambda ai=ai, ji2=ji2, pth=pth, ao=ao, jo2=jo2: incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2)))
+            make = lambda ai=ai, ji2=ji2, pth=pth, ao=ao, jo2=jo2: (
+                incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2))
+            )
             m.streams.append(Stream(None, speed, "oncoming" if opp else "cross", make=make))
     # leaving lanes of the exit arm carry same-direction traffic ahead of the ego
     for j in range(n):
@@ -184,9 +189,22 @@ def build_carpark(rng: np.random.Generator, r: MapRanges) -> SceneMap:
     x0, x1 = -45.0, Xc + aisle / 2 + bay + 30.0
     half = aisle / 2 + bay
     y_ext = 45.0
-    ring = np.array([[x0, -half], [Xc - aisle / 2 - bay, -half], [Xc - aisle / 2 - bay, -y_ext], [Xc + aisle / 2 + bay, -y_ext],
-                     [Xc + aisle / 2 + bay, -half], [x1, -half], [x1, half], [Xc + aisle / 2 + bay, half],
-                     [Xc + aisle / 2 + bay, y_ext], [Xc - aisle / 2 - bay, y_ext], [Xc - aisle / 2 - bay, half], [x0, half]])
+    ring = np.array(
+        [
+            [x0, -half],
+            [Xc - aisle / 2 - bay, -half],
+            [Xc - aisle / 2 - bay, -y_ext],
+            [Xc + aisle / 2 + bay, -y_ext],
+            [Xc + aisle / 2 + bay, -half],
+            [x1, -half],
+            [x1, half],
+            [Xc + aisle / 2 + bay, half],
+            [Xc + aisle / 2 + bay, y_ext],
+            [Xc - aisle / 2 - bay, y_ext],
+            [Xc - aisle / 2 - bay, half],
+            [x0, half],
+        ]
+    )
     m.add(PolygonType.CARPARK_AREA, ring)
     m.speed_limit = float(rng.uniform(3.0, 5.5))
     turn = int(rng.choice([LEFT, RIGHT, STRAIGHT], p=[0.45, 0.45, 0.1]))
@@ -222,12 +240,24 @@ def build_carpark(rng: np.random.Generator, r: MapRanges) -> SceneMap:
             if abs(x - Xc) < aisle / 2 + bay + 1.5:
                 continue
             if rng.random() < 0.78:
-                m.parking.append((float(x + rng.normal(0, 0.1)), float(side * (aisle / 2 + bay / 2 + rng.normal(0, 0.1))), float(side * math.pi / 2 + rng.normal(0, 0.04))))
+                m.parking.append(
+                    (
+                        float(x + rng.normal(0, 0.1)),
+                        float(side * (aisle / 2 + bay / 2 + rng.normal(0, 0.1))),
+                        float(side * math.pi / 2 + rng.normal(0, 0.04)),
+                    )
+                )
         ys = np.arange(half + 2.0, y_ext - 2.0, float(rng.uniform(2.5, 2.8)))
         for y in ys:
             for sy in (-1.0, 1.0):
                 if rng.random() < 0.7:
-                    m.parking.append((float(Xc + side * (aisle / 2 + bay / 2 + rng.normal(0, 0.1))), float(sy * y), float(rng.normal(0, 0.04))))
+                    m.parking.append(
+                        (
+                            float(Xc + side * (aisle / 2 + bay / 2 + rng.normal(0, 0.1))),
+                            float(sy * y),
+                            float(rng.normal(0, 0.04)),
+                        )
+                    )
     m.ego_s0 = (max(5.0, m.tags.get("turn_s", 40.0) - 9.0), m.tags.get("turn_s", 40.0) + 2.0)
     m.crossings.append((m.tags.get("turn_s", 40.0) - 6.0, aisle / 2 + 0.5))
     m.tags.update(aisle=aisle, turn_radius=m.curve_radius)

@@ -10,6 +10,7 @@ expert drives, traffic streams for other vehicles, and spots for parked cars, st
 pedestrian crossings. Map parameters come from a `MapRanges` (the training ranges or the
 harder held-out ones of the test-hard split).
 """
+
 from __future__ import annotations
 
 import math
@@ -66,7 +67,9 @@ class Stream:
     kind: "same" (ego direction), "oncoming", "cross" or "ego" (the ego's own path).
     """
 
-    def __init__(self, path: Path | None, speed_limit: float, kind: str, make: Callable[[], Path] | None = None) -> None:
+    def __init__(
+        self, path: Path | None, speed_limit: float, kind: str, make: Callable[[], Path] | None = None
+    ) -> None:
         self._path = path
         self._make = make
         self.speed_limit = speed_limit

@@ -11,6 +11,7 @@ The manifest is rewritten (atomically) after every finished shard, so an interru
 which shards are done; a shard whose bytes do not match its recorded sha256 is reported with
 the file name on load.
 """
+
 from __future__ import annotations
 
 import hashlib

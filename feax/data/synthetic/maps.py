@@ -9,6 +9,7 @@ spots for parked cars, static objects and pedestrian crossings. Map parameters c
 are built here, intersections and car parks in `feax.data.synthetic.junctions`; `BUILDERS`
 maps every scene type to its builder.
 """
+
 from __future__ import annotations
 
 import math

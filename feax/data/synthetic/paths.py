@@ -4,6 +4,7 @@ A `Path` is a polyline sampled every `ds` metres of arc length with (x, y, headi
 sample. Roads, lanes, connectors and every vehicle's route are Paths; polygons are built from
 lateral offsets of a Path. All lengths in metres, angles in radians, curvature in 1/m.
 """
+
 from __future__ import annotations
 
 import math
@@ -85,7 +86,12 @@ class Path:
         steps = np.stack([np.cos(mid), np.sin(mid)], -1) * h
         xy = np.concatenate([[[x0, y0]], np.array([x0, y0]) + np.cumsum(steps, 0)], 0)
         knode = np.concatenate([[kc[0]], 0.5 * (kc[1:] + kc[:-1]), [kc[-1]]])
-        return cls(xy=xy[::sub].copy(), heading=heading[::sub].copy(), kappa=knode[::sub].copy(), ds=total / n if total > 0 else ds)
+        return cls(
+            xy=xy[::sub].copy(),
+            heading=heading[::sub].copy(),
+            kappa=knode[::sub].copy(),
+            ds=total / n if total > 0 else ds,
+        )
 
     # ---------------------------------------------------------------------------- sampling
     def at(self, s: np.ndarray | float) -> np.ndarray:
@@ -132,7 +138,9 @@ class Path:
         """The piece between arc lengths s0 and s1 (sample aligned)."""
         i0 = int(round(max(0.0, s0) / self.ds))
         i1 = int(round(min(self.length, s1) / self.ds))
-        return Path(self.xy[i0 : i1 + 1].copy(), self.heading[i0 : i1 + 1].copy(), self.kappa[i0 : i1 + 1].copy(), self.ds)
+        return Path(
+            self.xy[i0 : i1 + 1].copy(), self.heading[i0 : i1 + 1].copy(), self.kappa[i0 : i1 + 1].copy(), self.ds
+        )
 
     @classmethod
     def from_points(cls, pts: np.ndarray, ds: float = DS) -> "Path":

@@ -3,6 +3,7 @@
 `feax generate --report` writes ``<root>/report/report.json``, ``report.md`` (the tables it also
 prints) and ``report/<type>_<k>.png`` (OpenCV drawings, ego frame, x up).
 """
+
 from __future__ import annotations
 
 import json
@@ -28,7 +29,12 @@ _COLOURS = {
 }
 
 
-def render_bev(scene: Scene, size_px: int = 480, extent_m: tuple[float, float, float, float] = (-25.0, 75.0, -50.0, 50.0), title: str = "") -> np.ndarray:
+def render_bev(
+    scene: Scene,
+    size_px: int = 480,
+    extent_m: tuple[float, float, float, float] = (-25.0, 75.0, -50.0, 50.0),
+    title: str = "",
+) -> np.ndarray:
     """(H, W, 3) uint8 BGR picture of a scene in its t0 frame (x up, y left).
 
     Drivable polygons filled grey, lane outlines thin, route lanes tinted, centerline yellow,
@@ -56,12 +62,18 @@ def render_bev(scene: Scene, size_px: int = 480, extent_m: tuple[float, float, f
         t = int(scene.polygon_types[i])
         if t in PolygonType.LANES:
             on = int(scene.polygon_ids[i]) in route
-            cv2.polylines(img, [px(scene.polygon(i))], True, (150, 190, 150) if on else (140, 140, 140), 1, cv2.LINE_AA, shift=2)
+            cv2.polylines(
+                img, [px(scene.polygon(i))], True, (150, 190, 150) if on else (140, 140, 140), 1, cv2.LINE_AA, shift=2
+            )
     cv2.polylines(img, [px(scene.centerline[:, :2])], False, (0, 220, 255), 1, cv2.LINE_AA, shift=2)
     for n in range(scene.num_agents):
         t = int(scene.agent_types[n])
-        col = (255, 140, 40) if t == AgentType.VEHICLE else ((60, 60, 255) if t == AgentType.PEDESTRIAN else (0, 140, 255))
-        trail = scene.agent_boxes[:: 5, n, :2][scene.agent_valid[::5, n]]
+        col = (
+            (255, 140, 40)
+            if t == AgentType.VEHICLE
+            else ((60, 60, 255) if t == AgentType.PEDESTRIAN else (0, 140, 255))
+        )
+        trail = scene.agent_boxes[::5, n, :2][scene.agent_valid[::5, n]]
         if len(trail) > 1:
             cv2.polylines(img, [px(trail)], False, tuple(int(c * 0.6) for c in col), 1, cv2.LINE_AA, shift=2)
         b = scene.agent_boxes[0, n]
@@ -76,7 +88,16 @@ def render_bev(scene: Scene, size_px: int = 480, extent_m: tuple[float, float, f
     label = title or scene.token
     v = float(np.hypot(*scene.ego_velocity))
     cmd = ["left", "straight", "right", "unknown"][int(np.argmax(scene.driving_command))]
-    cv2.putText(img, f"{label}  v0={v:.1f} m/s  cmd={cmd}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f"{label}  v0={v:.1f} m/s  cmd={cmd}",
+        (6, 16),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return img
 
 
@@ -93,7 +114,6 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
     - ``stop_or_brake``: the expert, moving at t0 (> 1 m/s), comes to < 0.5 m/s within 4 s, or
       loses >= 2 m/s within some 1 s window (strong deceleration).
     """
-
 
     fut = scene.expert_future.astype(np.float64)
     v0 = float(np.hypot(*scene.ego_velocity))
@@ -130,7 +150,12 @@ def _hist(values: Sequence[float], edges: Sequence[float]) -> list[tuple[str, in
     return list(zip(labels, counts.tolist()))
 
 
-def build_report(scenes: Iterable[Scene], out_dir: str | Path | None = None, pictures_per_type: int = 3, rejections: dict | None = None) -> dict:
+def build_report(
+    scenes: Iterable[Scene],
+    out_dir: str | Path | None = None,
+    pictures_per_type: int = 3,
+    rejections: dict | None = None,
+) -> dict:
     """Aggregate a split into the report dict; with `out_dir`, also write JSON, Markdown and PNGs."""
     scenes = list(scenes)
     stats = [scene_statistics(s) for s in scenes]
@@ -144,16 +169,27 @@ def build_report(scenes: Iterable[Scene], out_dir: str | Path | None = None, pic
     rep = {
         "num_scenes": len(scenes),
         "scene_types": {k: {"count": c, "percent": 100.0 * c / n} for k, c in sorted(type_counts.items())},
-        "t0_speed_mps": {"mean": float(v.mean()) if len(v) else 0.0, "hist": _hist(v, [0, 0.5, 2, 5, 8, 11, 14, 17, 20, 30])},
-        "expert_path_length_m": {"mean": float(np.mean([s["path_length"] for s in stats])) if stats else 0.0,
-                                 "hist": _hist([s["path_length"] for s in stats], [0, 1, 5, 10, 20, 30, 45, 60, 80, 120])},
+        "t0_speed_mps": {
+            "mean": float(v.mean()) if len(v) else 0.0,
+            "hist": _hist(v, [0, 0.5, 2, 5, 8, 11, 14, 17, 20, 30]),
+        },
+        "expert_path_length_m": {
+            "mean": float(np.mean([s["path_length"] for s in stats])) if stats else 0.0,
+            "hist": _hist([s["path_length"] for s in stats], [0, 1, 5, 10, 20, 30, 45, 60, 80, 120]),
+        },
         "max_expert_curvature_per_speed_bucket": {
-            name: {"count": int(mask.sum()), "mean": float(kap[mask].mean()) if mask.any() else 0.0,
-                   "p95": float(np.percentile(kap[mask], 95)) if mask.any() else 0.0, "max": float(kap[mask].max()) if mask.any() else 0.0}
+            name: {
+                "count": int(mask.sum()),
+                "mean": float(kap[mask].mean()) if mask.any() else 0.0,
+                "p95": float(np.percentile(kap[mask], 95)) if mask.any() else 0.0,
+                "max": float(kap[mask].max()) if mask.any() else 0.0,
+            }
             for name, mask in (("0-2 m/s", v < 2.0), (">=2 m/s", v >= 2.0))
         },
-        "num_agents": {"mean": float(np.mean([s["num_agents"] for s in stats])) if stats else 0.0,
-                       "hist": _hist([s["num_agents"] for s in stats], [0, 1, 3, 5, 10, 20, 40, 80, 160, 400])},
+        "num_agents": {
+            "mean": float(np.mean([s["num_agents"] for s in stats])) if stats else 0.0,
+            "hist": _hist([s["num_agents"] for s in stats], [0, 1, 3, 5, 10, 20, 40, 80, 160, 400]),
+        },
         "situations_percent": {
             "turn_or_curve_tighter_than_50m": 100.0 * sum(turn) / n,
             "stop_or_strong_deceleration": 100.0 * sum(stop) / n,
@@ -163,7 +199,6 @@ def build_report(scenes: Iterable[Scene], out_dir: str | Path | None = None, pic
     if rejections is not None:
         rep["rejections"] = rejections
     if out_dir is not None:
-
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         by_kind: dict[str, list[int]] = defaultdict(list)
@@ -189,7 +224,11 @@ def format_report(rep: dict) -> str:
     lines += ["", "| situation | % of scenes |", "|---|---|"]
     for k, p in rep["situations_percent"].items():
         lines.append(f"| {k} | {p:.1f} |")
-    for key, title in (("t0_speed_mps", "t0 speed (m/s)"), ("expert_path_length_m", "expert path length over 4 s (m)"), ("num_agents", "agents per scene")):
+    for key, title in (
+        ("t0_speed_mps", "t0 speed (m/s)"),
+        ("expert_path_length_m", "expert path length over 4 s (m)"),
+        ("num_agents", "agents per scene"),
+    ):
         lines += ["", f"{title}: mean {rep[key]['mean']:.2f}", "", "| bin | count |", "|---|---|"]
         lines += [f"| {b} | {c} |" for b, c in rep[key]["hist"]]
     lines += ["", "| t0 speed bucket | scenes | mean max curvature (1/m) | p95 | max |", "|---|---|---|---|---|"]
@@ -197,6 +236,9 @@ def format_report(rep: dict) -> str:
         lines.append(f"| {k} | {d['count']} | {d['mean']:.4f} | {d['p95']:.4f} | {d['max']:.4f} |")
     if "rejections" in rep:
         r = rep["rejections"]
-        lines += ["", f"rejected drafts: {r.get('rejected', 0)} of {r.get('drafts', 0)} ({r.get('rate_percent', 0.0):.1f} %); reasons: "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(r.get("reasons", {}).items()))]
+        lines += [
+            "",
+            f"rejected drafts: {r.get('rejected', 0)} of {r.get('drafts', 0)} ({r.get('rate_percent', 0.0):.1f} %); reasons: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(r.get("reasons", {}).items())),
+        ]
     return "\n".join(lines)

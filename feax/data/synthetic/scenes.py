@@ -6,6 +6,7 @@ cars, cones, crossing pedestrians), drives the expert, checks it (footprint insi
 area at every 10 Hz step, curvature within the adaptive bound, no collision) and returns the
 scene in the t0 rear-axle frame, or None when the expert breaks a check (the caller redraws).
 """
+
 from __future__ import annotations
 
 import math
@@ -75,7 +76,9 @@ class Rejected(Exception):
 def _ego_box(poses: np.ndarray) -> np.ndarray:
     """(T, 5) ego boxes (centre x, y, heading, length, width) from rear-axle poses (T, 3)."""
     c = poses[:, :2] + PACIFICA.rear_axle_to_center * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], -1)
-    return np.concatenate([c, poses[:, 2:3], np.full((len(poses), 1), PACIFICA.length), np.full((len(poses), 1), PACIFICA.width)], -1)
+    return np.concatenate(
+        [c, poses[:, 2:3], np.full((len(poses), 1), PACIFICA.length), np.full((len(poses), 1), PACIFICA.width)], -1
+    )
 
 
 def _overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 0.0) -> np.ndarray:
@@ -111,15 +114,25 @@ LEAD_MIX = {
 }
 
 
-def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: float, v0: float, r: MapRanges, lead: str) -> tuple[list[Vehicle], float]:
+def _place_traffic(
+    rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: float, v0: float, r: MapRanges, lead: str
+) -> tuple[list[Vehicle], float]:
     """Vehicles for the scene's streams; returns them and the ego's speed at t = -1.5 s."""
     vehicles: list[Vehicle] = []
     s_ego = s_t0 - 1.5 * v0  # approximate ego position at t = -1.5 s
     v_ego0 = v0
 
     def veh(stream, s, v, v_des, **kw):
-        return Vehicle(stream=stream, s=s, v=v, v_des=v_des, length=float(rng.uniform(4.2, 5.2)), width=float(rng.uniform(1.75, 2.05)),
-                       idm=IDMParams(a_max=float(rng.uniform(1.0, 2.0)), b=2.0, s0=2.0, T=float(rng.uniform(1.0, 1.8))), **kw)
+        return Vehicle(
+            stream=stream,
+            s=s,
+            v=v,
+            v_des=v_des,
+            length=float(rng.uniform(4.2, 5.2)),
+            width=float(rng.uniform(1.75, 2.05)),
+            idm=IDMParams(a_max=float(rng.uniform(1.0, 2.0)), b=2.0, s0=2.0, T=float(rng.uniform(1.0, 1.8))),
+            **kw,
+        )
 
     front = s_ego + PACIFICA.front_length
     if lead == "cruise":
@@ -130,8 +143,18 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
         v_l = v0 * float(rng.uniform(0.85, 1.05))
         gap = 2.0 + v0 * float(rng.uniform(1.5, 2.5)) + float(rng.uniform(0, 4))
         # gentle braking that a careful driver (and PDM-Closed, which forecasts constant velocity) can follow
-        vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0), behaviour="brake", t_event=float(rng.uniform(-1.5, 0.5)),
-                            decel=float(rng.uniform(1.0, 2.0)), v_after=v_l * float(rng.uniform(0.3, 0.6))))
+        vehicles.append(
+            veh(
+                0,
+                front + gap + 2.4,
+                v_l,
+                max(v_l, 1.0),
+                behaviour="brake",
+                t_event=float(rng.uniform(-1.5, 0.5)),
+                decel=float(rng.uniform(1.0, 2.0)),
+                v_after=v_l * float(rng.uniform(0.3, 0.6)),
+            )
+        )
     elif lead == "stopped":
         # a standing vehicle the expert can stop behind comfortably
         # measured from the ego's front at t0: stopping takes 2.2 - 3 m/s^2, so the expert stops in the horizon
@@ -147,13 +170,19 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
         t_go = float(rng.uniform(-1.0, 2.5))
         pos = first
         for k in range(int(rng.integers(1, 4))):
-            vehicles.append(veh(0, pos, 0.0, m.speed_limit * float(rng.uniform(0.7, 1.0)), behaviour="hold", t_go=t_go + 0.8 * k))
+            vehicles.append(
+                veh(0, pos, 0.0, m.speed_limit * float(rng.uniform(0.7, 1.0)), behaviour="hold", t_go=t_go + 0.8 * k)
+            )
             pos += 4.8 + float(rng.uniform(2.0, 3.5))
         vehicles.sort(key=lambda a: a.s)
     # other streams: same-direction neighbours, oncoming, crossing
     dens = r.traffic_density
     for k, st in enumerate(m.streams[1:], start=1):
-        n = {"same": rng.poisson(1.2 * dens), "oncoming": rng.poisson(1.3 * dens), "cross": rng.poisson(0.5 * dens)}.get(st.kind, 0)
+        n = {
+            "same": rng.poisson(1.2 * dens),
+            "oncoming": rng.poisson(1.3 * dens),
+            "cross": rng.poisson(0.5 * dens),
+        }.get(st.kind, 0)
         if m.kind == "carpark":
             n = min(n, 1)
         taken: list[float] = []
@@ -169,7 +198,12 @@ def _place_traffic(rng: np.random.Generator, m: SceneMap, ego: EgoParams, s_t0: 
 
 
 def generate_scene(
-    rng: np.random.Generator, token: str, ranges: MapRanges, kind: str | None = None, log_name: str = "", lead: str | None = None
+    rng: np.random.Generator,
+    token: str,
+    ranges: MapRanges,
+    kind: str | None = None,
+    log_name: str = "",
+    lead: str | None = None,
 ) -> tuple[Scene, SceneInfo]:
     """Draw one scene (of type `kind` and lead situation `lead` when given, else drawn from the
     mix); raises `Rejected` when the expert breaks a check.
@@ -226,7 +260,9 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
     m = BUILDERS[kind](rng, ranges)
     path = m.ego_path
     ego = EgoParams(
-        idm=IDMParams(a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))),
+        idm=IDMParams(
+            a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))
+        ),
         a_lat=float(rng.uniform(1.6, 2.6)),
         v_cruise=m.speed_limit * float(rng.uniform(0.88, 1.0)),
         stop_decel=float(rng.uniform(1.8, 2.6)),
@@ -244,7 +280,11 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
     vehicles, v_init = _place_traffic(rng, m, ego, s_t0, v0, ranges, lead)
     if kind == "lane_change":
         # the reason for the lane change: a standing vehicle in the ego's lane
-        k = next(i for i, st in enumerate(m.streams) if st.kind == "same" and float(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5)
+        k = next(
+            i
+            for i, st in enumerate(m.streams)
+            if st.kind == "same" and float(np.linalg.norm(st.path.xy[0] - m.route.xy[0])) < 0.5
+        )
         vehicles.append(Vehicle(stream=k, s=m.tags["obstacle_s"], v=0.0, v_des=0.0, behaviour="stopped"))
     s_init = max(2.0, s_t0 - 1.5 * v_init)
     poses, speeds, arc = simulate_vehicles(vehicles, _StreamPaths(m))
@@ -272,11 +312,21 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
                 # already walking at t0, so a planner that extrapolates the t0 velocity sees it coming
                 start = start + side * n * speed * (t_start + 0.5)
                 t_start = -0.5
-            peds.append(Pedestrian((float(start[0]), float(start[1])), float(p[2] - side * math.pi / 2), speed, t_start, s_c))
+            peds.append(
+                Pedestrian((float(start[0]), float(start[1])), float(p[2] - side * math.pi / 2), speed, t_start, s_c)
+            )
             t_out = t_in + (2 * 2.3) / speed
             stops.append(StopLine(s_c - 1.6, t_in - 2.0, t_out))
-    ego_run = simulate_ego(path, s_init, v_init, ego, s_lead, speeds[:, lead_idx] if lead_idx else np.zeros((NUM_STEPS, 0)),
-                           np.array([vehicles[i].length for i in lead_idx]), stops)
+    ego_run = simulate_ego(
+        path,
+        s_init,
+        v_init,
+        ego,
+        s_lead,
+        speeds[:, lead_idx] if lead_idx else np.zeros((NUM_STEPS, 0)),
+        np.array([vehicles[i].length for i in lead_idx]),
+        stops,
+    )
     return _Drive(kind, lead, m, vehicles, poses, peds, ego_run)
 
 
@@ -285,13 +335,18 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
     and an essential object the expert hits rejects the draft."""
     m, vehicles, poses, peds, ego_run = d.m, d.vehicles, d.vehicle_poses, d.peds, d.ego_run
     pose = ego_run["pose"]
-    boxes = [np.concatenate([poses[:, i], np.full((NUM_STEPS, 1), a.length), np.full((NUM_STEPS, 1), a.width)], -1) for i, a in enumerate(vehicles)]
+    boxes = [
+        np.concatenate([poses[:, i], np.full((NUM_STEPS, 1), a.length), np.full((NUM_STEPS, 1), a.width)], -1)
+        for i, a in enumerate(vehicles)
+    ]
     types = [AgentType.VEHICLE] * len(vehicles)
     movable = [a.stream != 0 and a.behaviour != "stopped" for a in vehicles]
     essential = [not mv for mv in movable]
     ped_poses = pedestrian_states(peds)
     for k, pd in enumerate(peds):
-        boxes.append(np.concatenate([ped_poses[:, k], np.full((NUM_STEPS, 1), pd.length), np.full((NUM_STEPS, 1), pd.width)], -1))
+        boxes.append(
+            np.concatenate([ped_poses[:, k], np.full((NUM_STEPS, 1), pd.length), np.full((NUM_STEPS, 1), pd.width)], -1)
+        )
         types.append(AgentType.PEDESTRIAN)
         movable.append(False)
         essential.append(True)
@@ -323,8 +378,14 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
             near |= _overlap(proj, B[dk : LAST_CHECK_INDEX + 1 + dk], 0.3, 0.3)
         # movers that ever enter the route corridor ahead would block any planner that follows the
         # route (PDM-Closed included): only the ego's own leaders may stand on it
-        s_now = float(ego_run["s"][T0_INDEX]) if m.ego_path is m.route else float(m.route.project(pose[T0_INDEX : T0_INDEX + 1, :2])[0])
-        s_win = np.arange(max(0.0, s_now - 6.0), min(m.route.length, s_now + max(40.0, 5.0 * m.speed_limit + 15.0)), 1.0)
+        s_now = (
+            float(ego_run["s"][T0_INDEX])
+            if m.ego_path is m.route
+            else float(m.route.project(pose[T0_INDEX : T0_INDEX + 1, :2])[0])
+        )
+        s_win = np.arange(
+            max(0.0, s_now - 6.0), min(m.route.length, s_now + max(40.0, 5.0 * m.speed_limit + 15.0)), 1.0
+        )
         corridor = m.route.at(s_win)[:, :2]
         mv = [n for n in range(len(boxes)) if movable[n]]
         if mv and len(corridor):
@@ -338,8 +399,10 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
             Bm = B[T0_INDEX:, mv]
             cs, sn = np.cos(Bm[..., 2]), np.sin(Bm[..., 2])
             hl, hw = Bm[..., 3] / 2, Bm[..., 4] / 2
-            pts = [Bm[..., :2]] + [Bm[..., :2] + np.stack([fl * hl * cs - fw * hw * sn, fl * hl * sn + fw * hw * cs], -1)
-                                   for fl, fw in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+            pts = [Bm[..., :2]] + [
+                Bm[..., :2] + np.stack([fl * hl * cs - fw * hw * sn, fl * hl * sn + fw * hw * cs], -1)
+                for fl, fw in ((1, 1), (1, -1), (-1, 1), (-1, -1))
+            ]
             pts = np.stack(pts, -2)  # (T, M, 5, 2)
             d2 = ((pts[..., None, :] - corridor) ** 2).sum(-1).min(-1)  # (T, M, 5)
             on_route = (d2 < (PACIFICA.half_width + 0.35) ** 2).any(-1).any(0)
@@ -394,7 +457,9 @@ def _check_expert(frame: _Frame):
     return prof
 
 
-def _assemble(rng: np.random.Generator, token: str, log_name: str, d: _Drive, agents: _Agents, frame: _Frame, prof) -> tuple[Scene, SceneInfo]:
+def _assemble(
+    rng: np.random.Generator, token: str, log_name: str, d: _Drive, agents: _Agents, frame: _Frame, prof
+) -> tuple[Scene, SceneInfo]:
     """Assemble: the scene-format arrays (route lanes, centerline, agents within MAP_RADIUS) and
     the generator's SceneInfo."""
     m, ego_run, pose, origin = d.m, d.ego_run, d.ego_run["pose"], frame.origin
@@ -405,7 +470,11 @@ def _assemble(rng: np.random.Generator, token: str, log_name: str, d: _Drive, ag
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
     # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
-    s_start = max(0.0, ego_run["s"][0] - 10.0) if m.ego_path is m.route else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
+    s_start = (
+        max(0.0, ego_run["s"][0] - 10.0)
+        if m.ego_path is m.route
+        else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
+    )
     s_end = min(m.route.length, s_start + 220.0)
     sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / 0.5)) + 1)
     cl = poses_to_rel_np(m.route.at(sc), origin)
@@ -421,13 +490,27 @@ def _assemble(rng: np.random.Generator, token: str, log_name: str, d: _Drive, ag
     else:
         Bl = np.zeros((NUM_STEPS, 0, 5))
     agent_boxes = Bl[T0_INDEX : T0_INDEX + NUM_AGENT_STEPS].astype(np.float32)
-    vel_world = np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
+    vel_world = (
+        np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
+    )
     # + 0.0: no negative zeros, so the shards keep the bytes of generator version 2
     agent_vel = (rotate_np(vel_world, -float(origin[2])) + 0.0).astype(np.float32)
     a_types = np.array([types[i] for i in agent_idx], np.int8)
-    static = np.isin(a_types, AgentType.STATIC) | np.array([not movable[i] and (i >= len(vehicles) or vehicles[i].behaviour == "stopped") and types[i] != AgentType.PEDESTRIAN for i in agent_idx], bool)
+    static = np.isin(a_types, AgentType.STATIC) | np.array(
+        [
+            not movable[i]
+            and (i >= len(vehicles) or vehicles[i].behaviour == "stopped")
+            and types[i] != AgentType.PEDESTRIAN
+            for i in agent_idx
+        ],
+        bool,
+    )
     agent_vel[static] = 0.0
-    ids = (rng.choice(999_999, size=len(agent_idx), replace=False) + 1).astype(np.int64) if len(agent_idx) else np.zeros(0, np.int64)
+    ids = (
+        (rng.choice(999_999, size=len(agent_idx), replace=False) + 1).astype(np.int64)
+        if len(agent_idx)
+        else np.zeros(0, np.int64)
+    )
     v_t0 = float(ego_run["v"][T0_INDEX])
     a_t0 = float(ego_run["a"][T0_INDEX])
     offsets = np.cumsum([0] + [len(p) for p in polys]).astype(np.int64)
@@ -455,8 +538,14 @@ def _assemble(rng: np.random.Generator, token: str, log_name: str, d: _Drive, ag
         speed_limit=float(m.speed_limit),
     )
     scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
-    info = SceneInfo(kind=d.kind, command=m.command, curve_radius=float(m.curve_radius), lead=d.lead, tags=dict(m.tags),
-                     expert_10hz=ego_local[: LAST_CHECK_INDEX + 1].copy())
+    info = SceneInfo(
+        kind=d.kind,
+        command=m.command,
+        curve_radius=float(m.curve_radius),
+        lead=d.lead,
+        tags=dict(m.tags),
+        expert_10hz=ego_local[: LAST_CHECK_INDEX + 1].copy(),
+    )
     info.tags["v_t0"] = v_t0
     info.tags["min_future_speed"] = float(ego_run["v"][T0_INDEX : LAST_CHECK_INDEX + 1].min())
     info.tags["min_future_accel"] = float(ego_run["a"][T0_INDEX:LAST_CHECK_INDEX].min())

@@ -7,6 +7,7 @@ wheelbase) whose steering tracks its path (curvature feed-forward plus lateral /
 feedback, steering-rate limited) and whose speed follows IDM behind its leaders, a
 curvature-aware speed envelope and virtual stop lines before crossing pedestrians.
 """
+
 from __future__ import annotations
 
 import math
@@ -71,7 +72,9 @@ class Pedestrian:
     width: float = 0.7
 
 
-def idm_accel(v: np.ndarray, v_des: np.ndarray, gap: np.ndarray, v_lead: np.ndarray, p_a, p_b, p_s0, p_T, delta=4.0) -> np.ndarray:
+def idm_accel(
+    v: np.ndarray, v_des: np.ndarray, gap: np.ndarray, v_lead: np.ndarray, p_a, p_b, p_s0, p_T, delta=4.0
+) -> np.ndarray:
     """IDM acceleration (arrays broadcast); `gap` is bumper to bumper, inf when nothing leads."""
     v = np.maximum(v, 0.0)
     s_star = p_s0 + np.maximum(0.0, v * p_T + v * (v - v_lead) / (2.0 * np.sqrt(p_a * p_b)))
@@ -236,7 +239,13 @@ def simulate_ego(
         f = min(max(s / ds, 0.0), M - 1e-9)
         i = int(f)
         a = f - i
-        return (X[i] + a * (X[i + 1] - X[i]), Y[i] + a * (Y[i + 1] - Y[i]), H[i] + a * (H[i + 1] - H[i]), K[i] + a * (K[i + 1] - K[i]), env[i] + a * (env[i + 1] - env[i]))
+        return (
+            X[i] + a * (X[i + 1] - X[i]),
+            Y[i] + a * (Y[i + 1] - Y[i]),
+            H[i] + a * (H[i + 1] - H[i]),
+            K[i] + a * (K[i + 1] - K[i]),
+            env[i] + a * (env[i + 1] - env[i]),
+        )
 
     x, y, h, kap, _ = ref(s_init)
     s = s_init
@@ -297,7 +306,9 @@ def simulate_ego(
                 if stopping:
                     # 15 % firmer than needed and never softer than 0.9 stop_decel while moving:
                     # stop a little short rather than creep or brake hard at the end
-                    a_brake = max(1.15 * v * v / (2.0 * max(gap - p.s0, 0.2)), 0.9 * params.stop_decel if v > 0.3 else v / DT)
+                    a_brake = max(
+                        1.15 * v * v / (2.0 * max(gap - p.s0, 0.2)), 0.9 * params.stop_decel if v > 0.3 else v / DT
+                    )
                     a = min(a, -a_brake)
         elif gap < math.inf:
             s_star = p.s0 + max(0.0, v * p.T + v * (v - v_l) / sq_ab)

@@ -1,4 +1,5 @@
 """CommonRoad XML scenarios -> scene files: `scenario` reads the XML, `convert` builds the scenes."""
+
 from feax.data.converters.commonroad.convert import (  # noqa: F401
     build_scene,
     convert_commonroad_file,

@@ -26,6 +26,7 @@ Per scene (ego = a recorded vehicle, t0 = one of its time steps; dt = 0.1 s):
 Scenes whose expert footprint leaves the drivable area are skipped with that reason, as are
 egos without the 6.5 s of recorded states a scene needs.
 """
+
 from __future__ import annotations
 
 import os
@@ -104,7 +105,9 @@ class _MapIndex:
         return best
 
 
-def _chain(sc: CommonRoadScenario, start: int, traversed: Sequence[int], origin_xy: np.ndarray, ahead_m: float, behind_m: float) -> list[int]:
+def _chain(
+    sc: CommonRoadScenario, start: int, traversed: Sequence[int], origin_xy: np.ndarray, ahead_m: float, behind_m: float
+) -> list[int]:
     """Lanelet ids along the centre line: predecessors until `behind_m` behind the ego, successors until `ahead_m` ahead."""
     lls = sc.lanelets
     trav = set(traversed)
@@ -177,7 +180,13 @@ def _speeds(track: Track, dt: float) -> np.ndarray:
 
 
 def build_scene(
-    sc: CommonRoadScenario, ego_id: int, t0: int, radius_m: float = 100.0, index: _MapIndex | None = None, gap_m: float = 0.05, min_map_ahead_m: float = 5.0
+    sc: CommonRoadScenario,
+    ego_id: int,
+    t0: int,
+    radius_m: float = 100.0,
+    index: _MapIndex | None = None,
+    gap_m: float = 0.05,
+    min_map_ahead_m: float = 5.0,
 ) -> Scene:
     """One scene with obstacle `ego_id` as ego at time step `t0`. Raises ConversionSkip.
 
@@ -220,7 +229,14 @@ def build_scene(
 
     # -- map: lanelets near the ego, their union as ROADBLOCK
     half = float(radius_m)
-    box = Polygon([(center_xy[0] - half, center_xy[1] - half), (center_xy[0] + half, center_xy[1] - half), (center_xy[0] + half, center_xy[1] + half), (center_xy[0] - half, center_xy[1] + half)])
+    box = Polygon(
+        [
+            (center_xy[0] - half, center_xy[1] - half),
+            (center_xy[0] + half, center_xy[1] - half),
+            (center_xy[0] + half, center_xy[1] + half),
+            (center_xy[0] - half, center_xy[1] + half),
+        ]
+    )
     near = [lid for lid in index.ids if index.polys[lid].intersects(box)]
     if not near:
         raise ConversionSkip("no lanelet within the map radius")
@@ -253,7 +269,9 @@ def build_scene(
     start = index.lanelet_at(center_xy, float(ego.heading[k0]))
     if start is None:
         raise ConversionSkip(f"ego {ego_id} centre is in no lanelet at t0")
-    chain = _chain(sc, start, traversed, ego_rear_axle_from_center(center_xy, ego.heading[k0]), ahead_m=120.0, behind_m=20.0)
+    chain = _chain(
+        sc, start, traversed, ego_rear_axle_from_center(center_xy, ego.heading[k0]), ahead_m=120.0, behind_m=20.0
+    )
     route = _same_direction_neighbours(sc, list(traversed) + chain)
     present = set(near)
     route_ids = [lid for lid in near if lid in route and lid in present]
@@ -308,13 +326,19 @@ def build_scene(
     )
     bad = expert_drivable_violations(scene)
     if bad:
-        raise ConversionSkip(f"expert footprint leaves the drivable area at t = {', '.join(f'{t:+.1f}' for t in bad)} s")
+        raise ConversionSkip(
+            f"expert footprint leaves the drivable area at t = {', '.join(f'{t:+.1f}' for t in bad)} s"
+        )
     # recorded maps are cut a little beyond the recording area; an expert arriving at the cut
     # would leave the map in the scorer's tracking simulation, which slightly overshoots
     xf, yf, hf = (float(v) for v in scene.expert_future[-1])
     ahead = PACIFICA.front_length + min_map_ahead_m
     tip = Point(xf + ahead * np.cos(hf), yf + ahead * np.sin(hf))
-    if not any(Polygon(scene.polygon(i)).contains(tip) for i in range(scene.num_polygons) if scene.polygon_types[i] == PolygonType.ROADBLOCK):
+    if not any(
+        Polygon(scene.polygon(i)).contains(tip)
+        for i in range(scene.num_polygons)
+        if scene.polygon_types[i] == PolygonType.ROADBLOCK
+    ):
         raise ConversionSkip(f"the map ends less than {min_map_ahead_m:g} m ahead of the expert's final pose")
     return scene
 
@@ -332,7 +356,13 @@ def ego_candidates(sc: CommonRoadScenario, stride: int = 20) -> list[tuple[int, 
     return out
 
 
-def convert_scenario(path: str | os.PathLike, stride: int = 20, radius_m: float = 100.0, max_scenes: int | None = None, gap_m: float = 0.05) -> tuple[list[Scene], list[tuple[str, str]]]:
+def convert_scenario(
+    path: str | os.PathLike,
+    stride: int = 20,
+    radius_m: float = 100.0,
+    max_scenes: int | None = None,
+    gap_m: float = 0.05,
+) -> tuple[list[Scene], list[tuple[str, str]]]:
     """All scenes of one CommonRoad file: (scenes, [(candidate token, skip reason)])."""
     sc = read_commonroad_xml(path)
     index = _MapIndex(sc)
@@ -346,11 +376,23 @@ def convert_scenario(path: str | os.PathLike, stride: int = 20, radius_m: float 
         if max_scenes is not None and len(scenes) >= max_scenes:
             break
     if not scenes and not skipped:
-        skipped.append((sc.benchmark_id, f"no recorded vehicle spans the {HISTORY_STEPS + AGENT_STEPS + 1} steps a scene needs (scenario has {sc.num_steps})"))
+        skipped.append(
+            (
+                sc.benchmark_id,
+                f"no recorded vehicle spans the {HISTORY_STEPS + AGENT_STEPS + 1} steps a scene needs (scenario has {sc.num_steps})",
+            )
+        )
     return scenes, skipped
 
 
-def convert_commonroad_file(path: str | os.PathLike, out_dir: str | os.PathLike, stride: int = 20, radius_m: float = 100.0, max_scenes: int | None = None, gap_m: float = 0.05) -> dict:
+def convert_commonroad_file(
+    path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    stride: int = 20,
+    radius_m: float = 100.0,
+    max_scenes: int | None = None,
+    gap_m: float = 0.05,
+) -> dict:
     """Convert one file into `<out_dir>/<stem>.npz` (a shard) and its report; returns the report."""
 
     path = Path(path)
@@ -360,6 +402,12 @@ def convert_commonroad_file(path: str | os.PathLike, out_dir: str | os.PathLike,
     shard = None
     if scenes:
         shard = str(write_converted(out_dir / f"{unit}.npz", scenes))
-    report = {"unit": unit, "source": str(path), "shard": shard, "converted": [s.token for s in scenes], "skipped": [list(s) for s in skipped]}
+    report = {
+        "unit": unit,
+        "source": str(path),
+        "shard": shard,
+        "converted": [s.token for s in scenes],
+        "skipped": [list(s) for s in skipped],
+    }
     write_report(report_path(out_dir, unit), report)
     return report

@@ -1,4 +1,5 @@
 """Reading CommonRoad XML scenarios (2020a and 2018b layouts) into plain dataclasses, standard library only."""
+
 from __future__ import annotations
 
 import os
@@ -193,7 +194,9 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
             raise CommonRoadFormatError(f"{file}: {what}: missing leftBound / rightBound")
         left, right = _points(lb, file, what), _points(rb, file, what)
         if left.shape != right.shape or len(left) < 2:
-            raise CommonRoadFormatError(f"{file}: {what}: bounds must have the same number (>= 2) of points, got {len(left)} and {len(right)}")
+            raise CommonRoadFormatError(
+                f"{file}: {what}: bounds must have the same number (>= 2) of points, got {len(left)} and {len(right)}"
+            )
 
         def adj(tag: str) -> tuple[int, bool] | None:
             a = el.find(tag)
@@ -235,8 +238,17 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
                 raise CommonRoadFormatError(f"{file}: {what}: repeated time step in its states")
             max_step = max(max_step, int(steps[-1]))
             tracks.append(
-                Track(oid, otype, length, width, steps, arr[:, 1:3], arr[:, 3], arr[:, 4], arr[:, 5], static=kind == "staticObstacle")
+                Track(
+                    oid,
+                    otype,
+                    length,
+                    width,
+                    steps,
+                    arr[:, 1:3],
+                    arr[:, 3],
+                    arr[:, 4],
+                    arr[:, 5],
+                    static=kind == "staticObstacle",
+                )
             )
     return CommonRoadScenario(bench, dt, lanelets, tracks, connectors, max_step + 1, file)
-
-

@@ -4,6 +4,7 @@
 correction, starting lane, centerline) and `convert` (one scene, one log, many logs:
 `convert_navsim`).
 """
+
 from feax.data.converters.navsim.convert import (  # noqa: F401
     agents_10hz,
     build_scene,

@@ -14,6 +14,7 @@ CAM_R2, CAM_B0, paths relative to `sensor_blobs/<split>/` as stored in the log),
 warnings. Nothing here reproduces the PDM-Closed reference (§4.7): the scorer computes it when
 the optional `reference_trajectory` key is absent.
 """
+
 from __future__ import annotations
 
 import math
@@ -99,7 +100,9 @@ def agents_10hz(frames: Sequence[dict], origin: np.ndarray, warnings: list[str] 
             xg, yg = xe + c * b[0] - s * b[1], ye + s * b[0] + c * b[1]
             hg = float(normalize_angle_np(b[6] + he))
             vg = rotate_np(v[:2], he) if typ in AgentType.AGENTS else np.zeros(2)
-            tr = tracks.setdefault(str(tok), {"type": typ, "length": float(b[3]), "width": float(b[4]), "t": [], "rec": []})
+            tr = tracks.setdefault(
+                str(tok), {"type": typ, "length": float(b[3]), "width": float(b[4]), "t": [], "rec": []}
+            )
             tr["t"].append(5 * k)  # time in 0.1 s units: exact integer grid
             tr["rec"].append((xg, yg, hg, vg[0], vg[1]))
     N = len(tracks)
@@ -151,7 +154,9 @@ def check_window(frames: Sequence[dict], tolerance_us: int = 100_000) -> None:
     bad = np.flatnonzero(np.abs(d - FRAME_DT_US) > tolerance_us)
     if len(bad):
         i = int(bad[0])
-        raise ConversionSkip(f"frame gap: {d[i] / 1e6:.3f} s between frames {i} and {i + 1} of the window (0.5 s expected)")
+        raise ConversionSkip(
+            f"frame gap: {d[i] / 1e6:.3f} s between frames {i} and {i + 1} of the window (0.5 s expected)"
+        )
 
 
 def _check_frame(fr: dict) -> None:
@@ -163,7 +168,9 @@ def _check_frame(fr: dict) -> None:
         raise ConversionSkip(f"frame {fr['token']}: driving_command {cmd.tolist()} is not one-hot of length 4")
 
 
-def build_scene(frames: Sequence[dict], m: NuPlanMap, allow_missing_annotations: bool = False) -> tuple[Scene, list[str], list[str]]:
+def build_scene(
+    frames: Sequence[dict], m: NuPlanMap, allow_missing_annotations: bool = False
+) -> tuple[Scene, list[str], list[str]]:
     """One scene from a 14-frame window. Returns (scene, camera paths (8,), warnings).
 
     Raises ConversionSkip with the reason when the window cannot be converted.
@@ -202,12 +209,16 @@ def build_scene(frames: Sequence[dict], m: NuPlanMap, allow_missing_annotations:
             if len(geom.interiors):
                 warnings.append(f"{PolygonType.NAMES[ptype]} {pid} has holes; its exterior is kept")
             elif not geom.is_valid:
-                warnings.append(f"{PolygonType.NAMES[ptype]} {pid} is not a valid polygon (self-intersecting ring); kept as is")
+                warnings.append(
+                    f"{PolygonType.NAMES[ptype]} {pid} is not a valid polygon (self-intersecting ring); kept as is"
+                )
             polys.add(to_rel_np(polygon_ring(geom), origin), ptype, pid)
         else:
             parts = hole_free_parts(geom)
             if len(parts) != 1 or geom.geom_type != "Polygon":
-                warnings.append(f"{PolygonType.NAMES[ptype]} {pid} ({geom.geom_type}) split into {len(parts)} hole-free parts")
+                warnings.append(
+                    f"{PolygonType.NAMES[ptype]} {pid} ({geom.geom_type}) split into {len(parts)} hole-free parts"
+                )
             for part in parts:
                 polys.add(to_rel_np(polygon_ring(part), origin), ptype, pid)
     present = {(t, i) for t, i in zip(polys.types, polys.ids) if t in PolygonType.LANES}
@@ -251,7 +262,11 @@ def build_scene(frames: Sequence[dict], m: NuPlanMap, allow_missing_annotations:
 
 def windows(frames: Sequence[dict], frame_interval: int = 1) -> list[list[dict]]:
     """navsim's windowing (§2.6): frames[i : i + 14] for i = 0, f, 2f, ...; short windows dropped."""
-    return [list(frames[i : i + NUM_FRAMES]) for i in range(0, len(frames), max(1, frame_interval)) if i + NUM_FRAMES <= len(frames)]
+    return [
+        list(frames[i : i + NUM_FRAMES])
+        for i in range(0, len(frames), max(1, frame_interval))
+        if i + NUM_FRAMES <= len(frames)
+    ]
 
 
 # --------------------------------------------------------------------------------------------
@@ -344,12 +359,24 @@ def convert_navsim(
         names = set(filt["log_names"])
         files = [f for f in files if f.stem in names]
     if not files:
-        raise FileNotFoundError(f"no .pkl log files in {logs}" + (" match the scene filter's log_names" if filt.get("log_names") else ""))
+        raise FileNotFoundError(
+            f"no .pkl log files in {logs}" + (" match the scene filter's log_names" if filt.get("log_names") else "")
+        )
     fi = frame_interval if frame_interval is not None else int(filt.get("frame_interval", 1))
     rr = require_route if require_route is not None else bool(filt.get("has_route", True))
     result = run_conversion(
-        files, convert_log, out_dir, workers=workers, desc="navsim logs", overwrite=overwrite, unit_name=lambda p: Path(p).stem,
-        maps_root=str(maps_root), map_version=map_version, tokens=filt.get("tokens"), frame_interval=fi, require_route=rr,
+        files,
+        convert_log,
+        out_dir,
+        workers=workers,
+        desc="navsim logs",
+        overwrite=overwrite,
+        unit_name=lambda p: Path(p).stem,
+        maps_root=str(maps_root),
+        map_version=map_version,
+        tokens=filt.get("tokens"),
+        frame_interval=fi,
+        require_route=rr,
         allow_missing_annotations=allow_missing_annotations,
     )
     # filter tokens found in no log (a partial download, the wrong split folder): listed, not silent

@@ -1,4 +1,5 @@
 """NAVSIM / OpenScene logs: constants of the format, the log pickles, frame poses, scene filters (`shared/specs/navsim-data.md` §2)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -29,7 +30,17 @@ REQUIRED_LAYERS = (
     "intersections",
     "carpark_areas",
 )
-FRAME_KEYS = ("token", "timestamp", "log_name", "map_location", "roadblock_ids", "ego2global_translation", "ego2global_rotation", "ego_dynamic_state", "driving_command")
+FRAME_KEYS = (
+    "token",
+    "timestamp",
+    "log_name",
+    "map_location",
+    "roadblock_ids",
+    "ego2global_translation",
+    "ego2global_rotation",
+    "ego_dynamic_state",
+    "driving_command",
+)
 BOX_TYPES = {
     "vehicle": AgentType.VEHICLE,
     "pedestrian": AgentType.PEDESTRIAN,
@@ -60,7 +71,9 @@ def _geo():
         import pyogrio  # noqa: F401  optional: pyogrio
         import shapely  # noqa: F401  optional: shapely
     except ImportError as exc:
-        raise ImportError(f"the NAVSIM converter needs pyogrio, geopandas and shapely ({exc.name} is missing): {EXTRA_HINT}") from None
+        raise ImportError(
+            f"the NAVSIM converter needs pyogrio, geopandas and shapely ({exc.name} is missing): {EXTRA_HINT}"
+        ) from None
     try:
         import geopandas  # noqa: F401  optional: geopandas
     except ImportError:
@@ -127,7 +140,6 @@ def read_scene_filter(path: str | os.PathLike | None) -> dict:
     if not path.exists():
         raise FileNotFoundError(f"scene filter {path} does not exist")
     if path.suffix in (".yaml", ".yml"):
-
         try:
             data = yaml.safe_load(path.read_text()) or {}
         except yaml.YAMLError as exc:
@@ -146,5 +158,3 @@ def read_scene_filter(path: str | os.PathLike | None) -> dict:
         return out
     toks = [ln.split("#")[0].strip() for ln in path.read_text().splitlines()]
     return {"tokens": [t for t in toks if t]}
-
-

@@ -1,4 +1,5 @@
 """nuPlan GeoPackage maps: lanes, lane connectors and blocks with their graph (`shared/specs/navsim-data.md` §3)."""
+
 from __future__ import annotations
 
 import json
@@ -104,9 +105,17 @@ class NuPlanMap:
 
         # -- lanes and lane connectors
         self.lanes: dict[int, LaneObj] = {}
-        for fid, row, poly in zip(df["lanes_polygons"].index, df["lanes_polygons"].itertuples(index=False), geom_of("lanes_polygons")):
+        for fid, row, poly in zip(
+            df["lanes_polygons"].index, df["lanes_polygons"].itertuples(index=False), geom_of("lanes_polygons")
+        ):
             rb = _int_or_none(getattr(row, "lane_group_fid", None))
-            self.lanes[int(fid)] = LaneObj(PolygonType.LANE, int(fid), -1 if rb is None else rb, poly, speed_limit=_float(getattr(row, "speed_limit_mps", None)))
+            self.lanes[int(fid)] = LaneObj(
+                PolygonType.LANE,
+                int(fid),
+                -1 if rb is None else rb,
+                poly,
+                speed_limit=_float(getattr(row, "speed_limit_mps", None)),
+            )
         conn_poly = {}
         gdf = df["gen_lane_connectors_scaled_width_polygons"]
         for row, poly in zip(gdf.itertuples(index=False), geom_of("gen_lane_connectors_scaled_width_polygons")):
@@ -119,9 +128,23 @@ class NuPlanMap:
             cid = int(fid)
             rb = _int_or_none(getattr(row, "lane_group_connector_fid", None))
             if cid not in conn_poly:
-                self.warnings.append(f"lane connector {cid} has no polygon in gen_lane_connectors_scaled_width_polygons")
-            self.connectors[cid] = LaneObj(PolygonType.LANE_CONNECTOR, cid, -1 if rb is None else rb, conn_poly.get(cid), speed_limit=_float(getattr(row, "speed_limit_mps", None)))
-            conn_rows.append((cid, _int_or_none(getattr(row, "exit_lane_fid", None)), _int_or_none(getattr(row, "entry_lane_fid", None))))
+                self.warnings.append(
+                    f"lane connector {cid} has no polygon in gen_lane_connectors_scaled_width_polygons"
+                )
+            self.connectors[cid] = LaneObj(
+                PolygonType.LANE_CONNECTOR,
+                cid,
+                -1 if rb is None else rb,
+                conn_poly.get(cid),
+                speed_limit=_float(getattr(row, "speed_limit_mps", None)),
+            )
+            conn_rows.append(
+                (
+                    cid,
+                    _int_or_none(getattr(row, "exit_lane_fid", None)),
+                    _int_or_none(getattr(row, "entry_lane_fid", None)),
+                )
+            )
         self._conn_lines = geom_of("lane_connectors")
         for cid, exit_lane, entry_lane in conn_rows:  # §3.5: exit = predecessor, entry = successor
             c = self.connectors[cid]
@@ -135,23 +158,36 @@ class NuPlanMap:
         for row, line in zip(bdf.itertuples(index=False), geom_of("baseline_paths")):
             xy = np.asarray(line.coords, np.float64)[:, :2]
             path = np.concatenate([xy, path_headings(xy)[:, None]], 1)
-            lid, cid = _int_or_none(getattr(row, "lane_fid", None)), _int_or_none(getattr(row, "lane_connector_fid", None))
+            lid, cid = (
+                _int_or_none(getattr(row, "lane_fid", None)),
+                _int_or_none(getattr(row, "lane_connector_fid", None)),
+            )
             target = self.lanes.get(lid) if lid is not None else self.connectors.get(cid) if cid is not None else None
             if target is not None and target.baseline is None:
                 target.baseline = path
         for obj in list(self.lanes.values()) + list(self.connectors.values()):
             if obj.baseline is None:
-                self.warnings.append(f"{'lane' if obj.kind == PolygonType.LANE else 'lane connector'} {obj.id} has no baseline path")
+                self.warnings.append(
+                    f"{'lane' if obj.kind == PolygonType.LANE else 'lane connector'} {obj.id} has no baseline path"
+                )
 
         # -- roadblocks and roadblock connectors
         self.roadblocks: dict[int, BlockObj] = {
-            int(fid): BlockObj("roadblock", int(fid), poly) for fid, poly in zip(df["lane_groups_polygons"].index, geom_of("lane_groups_polygons"))
+            int(fid): BlockObj("roadblock", int(fid), poly)
+            for fid, poly in zip(df["lane_groups_polygons"].index, geom_of("lane_groups_polygons"))
         }
         self.rb_connectors: dict[int, BlockObj] = {}
-        for fid, row, poly in zip(df["lane_group_connectors"].index, df["lane_group_connectors"].itertuples(index=False), geom_of("lane_group_connectors")):
+        for fid, row, poly in zip(
+            df["lane_group_connectors"].index,
+            df["lane_group_connectors"].itertuples(index=False),
+            geom_of("lane_group_connectors"),
+        ):
             b = BlockObj("connector", int(fid), poly)
             self.rb_connectors[b.id] = b
-            src, dst = _int_or_none(getattr(row, "from_lane_group_fid", None)), _int_or_none(getattr(row, "to_lane_group_fid", None))
+            src, dst = (
+                _int_or_none(getattr(row, "from_lane_group_fid", None)),
+                _int_or_none(getattr(row, "to_lane_group_fid", None)),
+            )
             if src in self.roadblocks:
                 b.incoming.append(self.roadblocks[src])
                 self.roadblocks[src].outgoing.append(b)
@@ -176,9 +212,15 @@ class NuPlanMap:
             "intersection": shapely.STRtree([g for _, g in self.intersections]),
             "carpark": shapely.STRtree([g for _, g in self.carparks]),
         }
-        overlap = (set(self.lanes) & set(self.connectors)) | (set(self.lanes) & set(self.roadblocks)) | (set(self.connectors) & set(self.roadblocks))
+        overlap = (
+            (set(self.lanes) & set(self.connectors))
+            | (set(self.lanes) & set(self.roadblocks))
+            | (set(self.connectors) & set(self.roadblocks))
+        )
         if overlap:  # §4.1: navsim compares ids across these layers
-            self.warnings.append(f"{len(overlap)} FID(s) shared between lanes, lane connectors and lane groups, e.g. {sorted(overlap)[:5]}")
+            self.warnings.append(
+                f"{len(overlap)} FID(s) shared between lanes, lane connectors and lane groups, e.g. {sorted(overlap)[:5]}"
+            )
 
     def _layer(self, name: str):
         import pyogrio  # optional: pyogrio
@@ -202,12 +244,18 @@ class NuPlanMap:
         from shapely.geometry import box  # optional: shapely
 
         sq = box(xy[0] - radius, xy[1] - radius, xy[0] + radius, xy[1] + radius)
-        return [self._rb_list[i] for i in self._query("roadblock", sq)] + [self._rbc_list[i] for i in self._query("connector", sq)]
+        return [self._rb_list[i] for i in self._query("roadblock", sq)] + [
+            self._rbc_list[i] for i in self._query("connector", sq)
+        ]
 
     def nearest_block(self, xy: np.ndarray, kind: str) -> BlockObj | None:
         from shapely.geometry import Point  # optional: shapely
 
-        tree, objs = (self._trees["roadblock"], self._rb_list) if kind == "roadblock" else (self._trees["connector"], self._rbc_list)
+        tree, objs = (
+            (self._trees["roadblock"], self._rb_list)
+            if kind == "roadblock"
+            else (self._trees["connector"], self._rbc_list)
+        )
         if not objs:
             return None
         return objs[int(tree.nearest(Point(float(xy[0]), float(xy[1]))))]
@@ -225,9 +273,16 @@ class NuPlanMap:
         rbcs = [self._rbc_list[i] for i in self._query("connector", sq)]
         out = [(PolygonType.ROADBLOCK, b.id, b.polygon) for b in rbs]
         out += [(PolygonType.LANE, lane.id, lane.polygon) for b in rbs for lane in b.interior]
-        out += [(PolygonType.LANE_CONNECTOR, c.id, c.polygon) for b in rbcs for c in b.interior if c.polygon is not None]
-        out += [(PolygonType.INTERSECTION, self.intersections[i][0], self.intersections[i][1]) for i in self._query("intersection", sq)]
-        out += [(PolygonType.CARPARK_AREA, self.carparks[i][0], self.carparks[i][1]) for i in self._query("carpark", sq)]
+        out += [
+            (PolygonType.LANE_CONNECTOR, c.id, c.polygon) for b in rbcs for c in b.interior if c.polygon is not None
+        ]
+        out += [
+            (PolygonType.INTERSECTION, self.intersections[i][0], self.intersections[i][1])
+            for i in self._query("intersection", sq)
+        ]
+        out += [
+            (PolygonType.CARPARK_AREA, self.carparks[i][0], self.carparks[i][1]) for i in self._query("carpark", sq)
+        ]
         return out
 
 
@@ -263,5 +318,3 @@ class MapLibrary:
                 raise NavsimFormatError(f"map version file in {self.root} has no entry {loc!r} with key 'version'")
             self._maps[loc] = NuPlanMap(self.root / loc / str(entry["version"]) / "map.gpkg")
         return self._maps[loc]
-
-

@@ -1,4 +1,5 @@
 """Route correction (§4.2), starting lane (§4.4) and the Dijkstra centerline (§4.5) of `shared/specs/navsim-data.md`."""
+
 from __future__ import annotations
 
 import math
@@ -28,7 +29,9 @@ from feax.types import PACIFICA
 # --------------------------------------------------------------------------------------------
 # Route (§4.2) and centerline (§4.5)
 # --------------------------------------------------------------------------------------------
-def _bfs(start: BlockObj, target_ids: Sequence[int], max_depth: int, forward: bool = True) -> tuple[list[BlockObj], bool]:
+def _bfs(
+    start: BlockObj, target_ids: Sequence[int], max_depth: int, forward: bool = True
+) -> tuple[list[BlockObj], bool]:
     """navsim's level-order block search: no visited set, parents keyed by (id, depth)."""
     targets = set(int(t) for t in target_ids)
     queue: deque = deque([start, None])
@@ -174,7 +177,10 @@ def starting_lane(pose: np.ndarray, drivable: list, route_lanes: dict[tuple[int,
     c, s = math.cos(heading), math.sin(heading)
     center = xy + PACIFICA.rear_axle_to_center * np.array([c, s])
     hl, hw = PACIFICA.half_length, PACIFICA.half_width
-    corners = [center + sx * hl * np.array([c, s]) + sy * hw * np.array([-s, c]) for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    corners = [
+        center + sx * hl * np.array([c, s]) + sy * hw * np.array([-s, c])
+        for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))
+    ]
     footprint = Polygon(corners)
     cpt = Point(float(center[0]), float(center[1]))
     best, best_d = None, math.inf
@@ -241,5 +247,3 @@ def route_centerline(start: LaneObj, blocks: list[BlockObj], route_lanes: dict) 
     path, _ = dijkstra_lanes(start, target, set(route_lanes))
     parts = [lane.baseline for lane in path if lane.baseline is not None]
     return np.concatenate(parts) if parts else np.zeros((0, 3))
-
-
