@@ -6,6 +6,7 @@ import argparse
 import json
 import platform
 import time
+from functools import partial
 from pathlib import Path
 
 HELP = "latency breakdown of a planner: encoder, denoiser steps, SDF, guidance, scorer (JSON + Markdown)"
@@ -143,27 +144,27 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
         rows: dict[str, float] = {}
         with torch.no_grad():
             tokens, mask = planner.encode(batch)
-            rows["encoder"] = measure(lambda: (planner.encode(batch), planner.ego_features(batch)), repeats, warmup)
+            rows["encoder"] = measure(lambda b=batch: (planner.encode(b), planner.ego_features(b)), repeats, warmup)
             ego = planner.ego_features(batch)
             x = torch.randn(B, planner.horizon, 3, device=device)
             t = torch.full((B,), int(planner.inference_timesteps[0]), device=device, dtype=torch.long)
-            rows["denoiser step"] = measure(lambda: planner.predict(x, t, tokens, ego, mask), repeats, warmup)
+            rows["denoiser step"] = measure(partial(planner.predict, x, t, tokens, ego, mask), repeats, warmup)
             rows[f"denoiser (all {num_steps} steps)"] = rows["denoiser step"] * num_steps
         if drivable:
             g = drivable[0]
-            rows["SDF build"] = measure(lambda: drivable_sdf_batch(batch, g.window, g.clip_m), repeats, warmup)
+            rows["SDF build"] = measure(partial(drivable_sdf_batch, batch, g.window, g.clip_m), repeats, warmup)
         if num_guided:
             context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=device))
             with torch.no_grad():
                 x0 = planner.normalizer.normalize(batch.expert_future.to(device).float()).clamp(-1, 1)
             planner.guidance_delta(x0, context, num_guided)  # fills the SDF cache of this context
-            rows["guidance step"] = measure(lambda: planner.guidance_delta(x0, context, num_guided), repeats, warmup)
+            rows["guidance step"] = measure(partial(planner.guidance_delta, x0, context, num_guided), repeats, warmup)
             rows["guidance (all guided steps)"] = rows["guidance step"] * num_guided
         noise = planner.initial_noise(batch, 1, 0)
-        rows["planner total"] = measure(lambda: planner.sample(batch, 1, noise=noise), repeats, warmup)
+        rows["planner total"] = measure(partial(planner.sample, batch, 1, noise=noise), repeats, warmup)
         with torch.no_grad():
             plan = planner.sample(batch, 1, noise=noise)
-        rows["scorer"] = measure(lambda: scorer.score(batch, plan), repeats, warmup)
+        rows["scorer"] = measure(partial(scorer.score, batch, plan), repeats, warmup)
         total = rows["planner total"]
         results[str(B)] = {
             name: {

@@ -385,7 +385,7 @@ def stack_shard(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
     if not scenes:
         raise ValueError("a shard needs at least one scene")
     per = [s.to_arrays() for s in scenes]
-    for s, a in zip(scenes, per):
+    for a in per:
         validate_arrays(a, None)
     out: dict[str, np.ndarray] = {}
     has_ref = any(s.reference_trajectory is not None for s in scenes)

@@ -207,7 +207,7 @@ def plot_grouped_bars(
     ax = _Axes(size[1], size[0], (-0.5, len(groups) - 0.5), (0.0, top))
     ax.frame(title, "", ylabel, xticks=list(range(len(groups))), xticklabels=list(groups))
     width = 0.8 / max(1, len(names))
-    for s, name in enumerate(names):
+    for s in range(len(names)):
         colour = PALETTE[s % len(PALETTE)]
         for g in range(len(groups)):
             v = vals[s, g]

@@ -158,14 +158,15 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
     m.tags.update(lane_width=w, n_fwd=n, turn_radius=m.curve_radius, mouth_s=L_in, conn_len=conn.length)
     m.streams.append(Stream(m.route, speed, "ego"))
     # other traffic: through and turning movements from the other arms, oncoming first
-    for (ai, ao), (_, pths, c) in moves.items():
+    for (ai, ao), (_, pths, _) in moves.items():
         if ai == a_in:
             continue
         for ji2, jo2, pth in pths:
             opp = abs(((ai - a_in) % (2 * math.pi)) - math.pi) < 1e-6
-            make = lambda ai=ai, ji2=ji2, pth=pth, ao=ao, jo2=jo2: (
-                incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2))
-            )
+
+            def make(ai=ai, ji2=ji2, pth=pth, ao=ao, jo2=jo2):
+                return incoming(ai, ji2).concat(pth).concat(outgoing(ao, jo2))
+
             m.streams.append(Stream(None, speed, "oncoming" if opp else "cross", make=make))
     # leaving lanes of the exit arm carry same-direction traffic ahead of the ego
     for j in range(n):

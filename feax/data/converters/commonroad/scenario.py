@@ -198,7 +198,7 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
                 f"{file}: {what}: bounds must have the same number (>= 2) of points, got {len(left)} and {len(right)}"
             )
 
-        def adj(tag: str) -> tuple[int, bool] | None:
+        def adj(el: ET.Element, tag: str) -> tuple[int, bool] | None:
             a = el.find(tag)
             return None if a is None else (int(a.get("ref")), a.get("drivingDir", "same") == "same")
 
@@ -208,8 +208,8 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
             right=right,
             predecessors=[int(e.get("ref")) for e in el.findall("predecessor")],
             successors=[int(e.get("ref")) for e in el.findall("successor")],
-            adjacent_left=adj("adjacentLeft"),
-            adjacent_right=adj("adjacentRight"),
+            adjacent_left=adj(el, "adjacentLeft"),
+            adjacent_right=adj(el, "adjacentRight"),
         )
     connectors: set[int] = set()
     for inter in root.findall("intersection"):
