@@ -79,7 +79,6 @@ def _overview() -> str:
 def _pop_global_options(argv: list[str]) -> tuple[list[str], list[str], bool]:
     """Remove `--plugins X` / `--plugins=X` / `--debug` wherever they appear."""
     plugins, rest, debug = [], [], False
-    it = iter(range(len(argv)))
     i = 0
     while i < len(argv):
         a = argv[i]
@@ -95,7 +94,6 @@ def _pop_global_options(argv: list[str]) -> tuple[list[str], list[str], bool]:
         else:
             rest.append(a)
         i += 1
-    del it
     return rest, plugins, debug
 
 
@@ -193,7 +191,7 @@ def _one_line(exc: BaseException) -> str:
         ]
         return "; ".join([head] + lines)
     msg = str(exc).strip().replace("\n", " ")
-    if isinstance(exc, (FeaxError,)) or type(exc).__name__ in (
+    if isinstance(exc, FeaxError) or type(exc).__name__ in (
         "SceneFormatError",
         "ProposalsFormatError",
         "RegistryError",
