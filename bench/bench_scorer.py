@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         f"torch {torch.__version__}, K = {K} proposals per scene; NAVSIM reference: {NAVSIM_PER_CORE:.0f} proposals/s per core (quoted)"
     )
     syn = None if args.no_synthetic else synthetic_scenes(n_syn)
-    # after generating: the generator sets torch's threads to 1 for its own workers
+    # for the timings (the generator runs single-threaded and restores the caller's count)
     torch.set_num_threads(args.threads)
     if not args.breakdown_only:
         for dtype in ("float64", "float32"):

@@ -51,7 +51,7 @@ def test_bench_planner(run_bench):
 
 
 def test_bench_scorer_sets_the_threads_it_is_asked_for(run_bench):
-    # the synthetic generator sets torch's threads to 1 for its own workers; --threads must win
+    # the synthetic generator runs single-threaded inside; the timings must run at --threads
     out = run_bench("bench_scorer", "--tiny", "--threads", "2")
     assert torch.get_num_threads() == 2
     families = re.findall(r"== (\w+) scenes, (float\d+), (\d+) thread\(s\)", out)

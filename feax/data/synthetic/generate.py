@@ -15,8 +15,9 @@ import multiprocessing as mp
 import os
 import zlib
 from collections import Counter
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -67,12 +68,32 @@ def shard_plan(sizes: dict[str, int], shard_size: int) -> list[tuple[str, int, i
     return plan
 
 
+@contextmanager
+def _one_torch_thread() -> Iterator[None]:
+    """Run torch single-threaded inside the block, then restore the caller's thread count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def generate_shard_scenes(
     seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True
 ) -> tuple[list[Scene], int, Counter]:
-    """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons."""
+    """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons.
 
-    torch.set_num_threads(1)
+    Torch runs on one thread meanwhile, as in `generate_dataset`'s worker processes, so a shard is
+    computed the same way in and out of a pool; the caller's thread count is restored after.
+    """
+    with _one_torch_thread():
+        return _shard_scenes(seed, split, shard, count, shard_size, with_reference)
+
+
+def _shard_scenes(
+    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool
+) -> tuple[list[Scene], int, Counter]:
     ranges = _ranges(split)
     kinds = list(SCENE_MIX)
     cdf = np.cumsum([SCENE_MIX[k] for k in kinds])

@@ -217,6 +217,27 @@ def _rect_lane_widths(scenes) -> list[float]:
     return out
 
 
+def test_shard_generation_runs_on_one_torch_thread_and_restores_the_callers(monkeypatch):
+    import feax.data.synthetic.generate as gen
+
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return generate_scene(*args, **kwargs)
+
+    monkeypatch.setattr(gen, "generate_scene", spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        scenes, _, _ = generate_shard_scenes(0, "test", 0, 2, 2, with_reference=False)
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert len(scenes) == 2 and seen and set(seen) == {1}
+    assert after == 2
+
+
 def test_test_hard_split_has_narrower_lanes_than_train():
     hard, _, _ = generate_shard_scenes(2, "test-hard", 0, 16, 16, with_reference=False)
     train, _, _ = generate_shard_scenes(2, "train", 0, 16, 16, with_reference=False)
