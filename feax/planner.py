@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, fields
+from typing import Any, Iterable, Sequence, cast
 
 import torch
 import torch.nn.functional as F
@@ -121,7 +122,7 @@ class DiffusionPlanner(nn.Module):
         self.encoders = nn.ModuleList(encoders or [])
         token_dim = int(denoiser.token_dim)
         self.token_projections = nn.ModuleList(
-            nn.Identity() if e.out_dim == token_dim else nn.Linear(e.out_dim, token_dim) for e in self.encoders
+            nn.Identity() if e.out_dim == token_dim else nn.Linear(e.out_dim, token_dim) for e in encoders or []
         )
         self.sampler = sampler if sampler is not None else DDIMSampler()
         self.guidance = nn.ModuleList(guidance or [])
@@ -152,7 +153,7 @@ class DiffusionPlanner(nn.Module):
         if len(self.encoders) == 0:
             return torch.zeros(B, 1, token_dim, device=dev), torch.zeros(B, 1, dtype=torch.bool, device=dev)
         toks, masks, any_mask = [], [], False
-        for enc, proj in zip(self.encoders, self.token_projections):
+        for enc, proj in zip(cast(Iterable[SceneEncoder], self.encoders), self.token_projections):
             tk = proj(enc(batch))  # (B, S_i, C)
             m = enc.token_mask(batch)
             any_mask = any_mask or m is not None
@@ -237,7 +238,7 @@ class DiffusionPlanner(nn.Module):
         guide: bool,
         chain: Tensor | None = None,
         record: bool = False,
-    ) -> dict[str, Tensor | None]:
+    ) -> dict[str, Tensor]:
         """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
         B, G = batch.batch_size, num_samples
         dev = batch.device
@@ -266,7 +267,7 @@ class DiffusionPlanner(nn.Module):
             _, x0, _ = self.predict(x, t_vec, tokens, ego, mask)
             x0 = self._clamp(x0)
             j = None if context is None else self.guidance_schedule.guided_index(k, len(ts))
-            if j is not None:
+            if context is not None and j is not None:
                 x0 = x0 + self.guidance_delta(x0, context, j)
             prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
             step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev)
@@ -275,7 +276,7 @@ class DiffusionPlanner(nn.Module):
                 states.append(x)
                 x0s.append(x0)
                 log_probs.append(step.log_prob if step.log_prob is not None else torch.zeros(B * G, device=dev))
-        out: dict[str, Tensor | None] = {"final": x.reshape(B, G, self.horizon, 3)}
+        out: dict[str, Tensor] = {"final": x.reshape(B, G, self.horizon, 3)}
         if record or chain is not None:
             out["chain"] = torch.stack(states, 1).reshape(B, G, len(ts) + 1, self.horizon, 3)
             out["x0_preds"] = torch.stack(x0s, 1).reshape(B, G, len(ts), self.horizon, 3)
@@ -298,7 +299,8 @@ class DiffusionPlanner(nn.Module):
         Returns:
             (N, H, 3) delta to add to x0.
         """
-        guided = guide(x0, list(self.guidance), context, step_j, self.guidance_schedule, self.normalizer.denormalize)
+        operators = cast(Sequence[GuidanceOperator], list(self.guidance))
+        guided = guide(x0, operators, context, step_j, self.guidance_schedule, self.normalizer.denormalize)
         return (guided - x0.detach()).to(x0.dtype)
 
     @torch.no_grad()
@@ -400,7 +402,7 @@ class DiffusionPlanner(nn.Module):
 
 def _ordinary_copy(batch: SceneBatch) -> SceneBatch:
     """Clone every tensor of a batch (turns inference-mode tensors into ordinary ones)."""
-    changes = {}
+    changes: dict[str, Any] = {}
     for f in fields(batch):
         v = getattr(batch, f.name)
         if isinstance(v, Tensor):

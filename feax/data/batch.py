@@ -51,10 +51,10 @@ def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarra
             polys[b, i, : len(ring)] = ring
             polys[b, i, len(ring) :] = ring[0]  # closing padding: zero-length edges
             nverts[b, i] = len(ring)
-            t = int(s.polygon_types[i])
-            ptypes[b, i] = t
+            ptype = int(s.polygon_types[i])
+            ptypes[b, i] = ptype
             pids[b, i] = s.polygon_ids[i]
-            on_route[b, i] = t in PolygonType.LANES and int(s.polygon_ids[i]) in route
+            on_route[b, i] = ptype in PolygonType.LANES and int(s.polygon_ids[i]) in route
     route_ids = _pad_stack([s.route_lane_ids for s in scenes], 0)
     route_mask = _pad_stack([np.ones(len(s.route_lane_ids), bool) for s in scenes], 0)
     # pad the centerline by repeating its last vertex so that projection code stays finite

@@ -30,6 +30,10 @@ class TrajectoryNormalizer(nn.Module):
             straight drives has y in [0, 0]) are widened symmetrically to it.
     """
 
+    low: Tensor  # (3,) buffers
+    high: Tensor
+    ready: Tensor  # () bool
+
     def __init__(
         self,
         source: NormalizationSource = "navsim",
@@ -44,7 +48,7 @@ class TrajectoryNormalizer(nn.Module):
             raise ValueError(f"unknown normalization source {source!r}; choose 'navsim', 'explicit' or 'datamodule'")
         self.source = source
         if source == "navsim":
-            ranges = NAVSIM_RANGES
+            ranges: tuple[tuple[float, ...], ...] = NAVSIM_RANGES
         elif source == "explicit":
             if x_range is None or y_range is None or heading_range is None:
                 raise ValueError("normalization source 'explicit' needs x_range, y_range and heading_range")

@@ -66,6 +66,17 @@ class FinalLayer(nn.Module):
         return self.proj(modulate(self.norm(x), shift, scale))
 
 
+def _linear(m: nn.Module) -> nn.Linear:
+    assert isinstance(m, nn.Linear), type(m)
+    return m
+
+
+def _zero_linear(m: nn.Module) -> None:
+    lin = _linear(m)
+    nn.init.zeros_(lin.weight)
+    nn.init.zeros_(lin.bias)
+
+
 # --------------------------------------------------------------------------------------------
 # The denoiser
 # --------------------------------------------------------------------------------------------
@@ -132,14 +143,12 @@ class DiTDenoiser(Denoiser):
         nn.init.normal_(self.pos_embed, std=0.02)
         nn.init.normal_(self.null_memory, std=0.02)
         for lin in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
-            nn.init.normal_(lin.weight, std=0.02)
+            nn.init.normal_(_linear(lin).weight, std=0.02)
         for blk in self.blocks:
-            nn.init.zeros_(blk.ada[-1].weight)
-            nn.init.zeros_(blk.ada[-1].bias)
-        nn.init.zeros_(self.final.ada[-1].weight)
-        nn.init.zeros_(self.final.ada[-1].bias)
-        nn.init.zeros_(self.final.proj.weight)
-        nn.init.zeros_(self.final.proj.bias)
+            assert isinstance(blk, DiTBlock)
+            _zero_linear(blk.ada[-1])
+        _zero_linear(self.final.ada[-1])
+        _zero_linear(self.final.proj)
 
     def forward(self, x_t: Tensor, t: Tensor, tokens: Tensor, ego: Tensor, token_mask: Tensor | None = None) -> Tensor:
         """Predict x0_hat or eps_hat.

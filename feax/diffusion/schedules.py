@@ -56,6 +56,9 @@ class NoiseSchedule(nn.Module):
     Buffers (float32, saved with the model): betas (T,), alphas_cumprod (T,).
     """
 
+    betas: Tensor
+    alphas_cumprod: Tensor
+
     def __init__(
         self,
         kind: ScheduleName = "cosine",

@@ -22,6 +22,10 @@ class DisplacementError(Metric):
 
     higher_is_better = False
     full_state_update = False
+    ade_sum: Tensor  # () float64 states
+    fde_sum: Tensor
+    heading_sum: Tensor
+    count: Tensor
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)

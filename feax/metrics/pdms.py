@@ -11,7 +11,7 @@ reported as ``num_failed``; like NAVSIM's ``skipna`` averaging they are left out
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor
@@ -33,6 +33,16 @@ from feax.types import SceneBatch
 __all__ = ["PDMSFailureCauses", "PDMSMetrics", "PlanningScore", "failure_causes"]
 
 
+class _SubscoreStates(Protocol):
+    scored: Tensor  # () float64 sums, as the `<subscore>_sum` states beside them
+    failed: Tensor
+
+
+class _CauseStates(Protocol):
+    num_zero: Tensor  # () float64 counts, as the cause states beside them
+    num_scored: Tensor
+
+
 # the states are sums of the functional figures, so the class and the report agree
 def _add_subscore_states(m: Metric) -> None:
     for name in SUBSCORES:
@@ -41,7 +51,7 @@ def _add_subscore_states(m: Metric) -> None:
     m.add_state("failed", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
 
 
-def _update_subscores(m: Metric, cols: dict[str, Tensor], failed: Tensor) -> None:
+def _update_subscores(m: _SubscoreStates, cols: dict[str, Tensor], failed: Tensor) -> None:
     sums = subscore_sums(cols, failed)
     dev = m.scored.device
     for name in SUBSCORES:
@@ -50,7 +60,7 @@ def _update_subscores(m: Metric, cols: dict[str, Tensor], failed: Tensor) -> Non
     m.failed += sums["failed"].to(dev)
 
 
-def _compute_subscores(m: Metric) -> dict[str, Tensor]:
+def _compute_subscores(m: _SubscoreStates) -> dict[str, Tensor]:
     sums = {name: getattr(m, f"{name}_sum") for name in SUBSCORES}
     return subscore_means({**sums, "scored": m.scored, "failed": m.failed})
 
@@ -60,14 +70,14 @@ def _add_cause_states(m: Metric) -> None:
         m.add_state(name, torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
 
 
-def _update_causes(m: Metric, cols: dict[str, Tensor], failed: Tensor) -> None:
+def _update_causes(m: _CauseStates, cols: dict[str, Tensor], failed: Tensor) -> None:
     counts = failure_cause_counts(cols["nc"], cols["dac"], cols["pdms"], ~failed)
     dev = m.num_zero.device
     for name, v in counts.items():
         setattr(m, name, getattr(m, name) + v.to(dev))
 
 
-def _compute_causes(m: Metric) -> dict[str, Tensor]:
+def _compute_causes(m: _CauseStates) -> dict[str, Tensor]:
     counts = {name: getattr(m, name) for name in (*CAUSES, "num_zero", "num_scored")}
     out = failure_cause_shares(counts)
     out["num_zero"] = m.num_zero
@@ -100,6 +110,8 @@ class PDMSMetrics(Metric):
     is_differentiable = False
     higher_is_better = True
     full_state_update = False
+    scored: Tensor
+    failed: Tensor
 
     def __init__(self, proposal: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -134,6 +146,8 @@ class PDMSFailureCauses(Metric):
     is_differentiable = False
     higher_is_better = False
     full_state_update = False
+    num_zero: Tensor
+    num_scored: Tensor
 
     def __init__(self, proposal: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -165,6 +179,10 @@ class PlanningScore(Metric):
     is_differentiable = False
     higher_is_better = True
     full_state_update = False
+    scored: Tensor
+    failed: Tensor
+    num_zero: Tensor
+    num_scored: Tensor
 
     def __init__(self, scorer_dtype: str = "float64", **kwargs: Any) -> None:
         super().__init__(**kwargs)

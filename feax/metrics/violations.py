@@ -89,6 +89,8 @@ class CurvatureViolationRate(Metric):
     is_differentiable = False
     higher_is_better = False
     full_state_update = False
+    violations: Tensor  # () int64 states
+    total: Tensor
 
     def __init__(self, dt: float = POSE_DT, include_current_pose: bool = False, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -127,6 +129,8 @@ class DrivableAreaViolationRate(Metric):
     is_differentiable = False
     higher_is_better = False
     full_state_update = False
+    violations: Tensor  # () int64 states
+    total: Tensor
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -159,6 +163,9 @@ class ViolationsBySpeed(Metric):
     is_differentiable = False
     higher_is_better = False
     full_state_update = False
+    curvature: Tensor  # (num_buckets,) int64 states
+    drivable: Tensor
+    plans: Tensor
 
     def __init__(self, edges: Sequence[float] = SPEED_BUCKETS_MPS, dt: float = POSE_DT, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -203,7 +210,7 @@ class ViolationCountsBySpeed(ViolationsBySpeed):
     rates are NaN.
     """
 
-    def compute(self) -> dict[str, Tensor]:  # type: ignore[override]
+    def compute(self) -> dict[str, Tensor]:
         counts = super().compute()
         out: dict[str, Tensor] = {}
         for i, name in enumerate(self.bucket_names):
