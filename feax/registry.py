@@ -8,6 +8,7 @@ and the contract tests parametrised over each kind. External packages declare
 
 from __future__ import annotations
 
+import builtins
 import fnmatch
 import importlib
 import importlib.util
@@ -16,9 +17,10 @@ import logging
 import os
 import sys
 import warnings
+from functools import partial
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any, Callable, Generic, Iterator, TypeVar
+from typing import Any, Callable, Iterator, TypeVar
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +34,7 @@ class RegistryError(ValueError):
     """A component could not be registered or found."""
 
 
-class Registry(Generic[T]):
+class Registry:
     """Classes of one kind (e.g. guidance operators), keyed by class name.
 
     Args:
@@ -91,7 +93,7 @@ class Registry(Generic[T]):
     def __len__(self) -> int:
         return len(self._classes)
 
-    def items(self) -> list[tuple[str, type]]:
+    def items(self) -> builtins.list[tuple[str, type]]:  # `list` is the method above
         return sorted(self._classes.items())
 
     def __repr__(self) -> str:
@@ -181,7 +183,7 @@ def load_plugins(paths: list[str] | None = None, *, reload: bool = False) -> dic
         jobs.append((f"{ep.name} ({ep.value})", ep.load))
     env = [p for p in os.environ.get(PLUGINS_ENV, "").split(os.pathsep) if p]
     for p in list(paths or []) + env:
-        jobs.append((str(p), lambda p=p: import_path(p)))
+        jobs.append((str(p), partial(import_path, p)))
     for name, load in jobs:
         if name in _loaded:
             continue

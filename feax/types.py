@@ -176,7 +176,7 @@ class SceneBatch:
             dev = kwargs.get("device", next((a for a in args if isinstance(a, (str, torch.device))), None))
             return t.to(dev) if dev is not None else t
 
-        out = {}
+        out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, Tensor):
@@ -194,7 +194,7 @@ class SceneBatch:
         if isinstance(index, slice):
             index = list(range(len(self.tokens)))[index]
         idx = torch.as_tensor(index, dtype=torch.long, device=self.device)
-        out = {}
+        out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, Tensor):

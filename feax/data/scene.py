@@ -156,7 +156,7 @@ class Scene:
     def from_arrays(cls, arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> "Scene":
         """Validate a key -> array mapping and build a Scene (raises SceneFormatError)."""
         validate_arrays(arrays, file)
-        kw = {}
+        kw: dict[str, Any] = {}
         for f in fields(cls):
             if f.name not in arrays:
                 continue

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import torch
 from torch import Tensor
 
@@ -87,6 +89,22 @@ def compact_mask(mask: Tensor) -> tuple[Tensor, Tensor]:
     n = int(mask.sum(1).max()) if mask.numel() else 0
     idx = order[:, :n]
     return idx, torch.gather(mask, 1, idx)
+
+
+@overload
+def points_in_polygons_sparse(
+    points: Tensor,
+    polygons: Tensor,
+    polygon_mask: Tensor | None = None,
+    chunk: int = 4,
+    compact: Literal[False] = False,
+) -> Tensor: ...
+
+
+@overload
+def points_in_polygons_sparse(
+    points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None, chunk: int = 4, *, compact: Literal[True]
+) -> tuple[Tensor, Tensor]: ...
 
 
 def points_in_polygons_sparse(

@@ -86,7 +86,7 @@ def poses_to_rel(poses: Tensor, origin: Tensor) -> Tensor:
     return torch.cat([to_rel(poses[..., :2], origin), wrap_angle(poses[..., 2] - origin[..., 2])[..., None]], -1)
 
 
-def to_rel_np(points: np.ndarray, origin: Sequence[float]) -> np.ndarray:
+def to_rel_np(points: np.ndarray, origin: Sequence[float] | np.ndarray) -> np.ndarray:
     """numpy twin of :func:`to_rel` for one origin (x, y, heading): (..., 2) -> (..., 2), float64.
 
     Example:
@@ -99,7 +99,7 @@ def to_rel_np(points: np.ndarray, origin: Sequence[float]) -> np.ndarray:
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def poses_to_rel_np(poses: np.ndarray, origin: Sequence[float]) -> np.ndarray:
+def poses_to_rel_np(poses: np.ndarray, origin: Sequence[float] | np.ndarray) -> np.ndarray:
     """numpy twin of :func:`poses_to_rel` for one origin: (..., 3) -> (..., 3), float64."""
     poses = np.asarray(poses, np.float64)
     xy = to_rel_np(poses[..., :2], origin)
@@ -162,7 +162,9 @@ def box_corners_np(boxes: np.ndarray) -> np.ndarray:
     )
 
 
-def axis_radius(fx: Tensor, fy: Tensor, half_length: Tensor, half_width: Tensor, ux: Tensor, uy: Tensor) -> Tensor:
+def axis_radius(
+    fx: Tensor, fy: Tensor, half_length: Tensor | float, half_width: Tensor | float, ux: Tensor, uy: Tensor
+) -> Tensor:
     """Half extent of a box (forward (fx, fy), half sizes) projected on the axis (ux, uy)."""
     along = fx * ux + fy * uy
     across = -fy * ux + fx * uy
@@ -195,12 +197,13 @@ def boxes_overlap(
     cb, sb = torch.cos(heading_b), torch.sin(heading_b)
     dx = center_b[..., 0] - center_a[..., 0]
     dy = center_b[..., 1] - center_a[..., 1]
-    overlap = None
+    overlap: Tensor | None = None
     for ux, uy in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
         ra = axis_radius(ca, sa, half_length_a, half_width_a, ux, uy)
         rb = axis_radius(cb, sb, half_length_b, half_width_b, ux, uy)
         sep = (dx * ux + dy * uy).abs() <= ra + rb
         overlap = sep if overlap is None else overlap & sep
+    assert overlap is not None
     return overlap
 
 

@@ -176,7 +176,7 @@ class PlanViolations:
     @property
     def pose_off_road(self) -> np.ndarray:
         """(H,) bool: a footprint with at least one corner off the drivable area."""
-        return self.corner_off_road.any(-1)
+        return self.corner_off_road.any(-1)  # type: ignore[return-value]  # numpy stubs: any(axis) may be a scalar
 
     @property
     def drivable(self) -> bool:

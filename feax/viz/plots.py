@@ -49,7 +49,7 @@ class _Axes:
         l, r, t, b = self.margin
         return l, t, self.width - r, self.height - b
 
-    def px(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def px(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         x0, y0, x1, y1 = self.box
         u = x0 + (np.asarray(x, np.float64) - self.xlim[0]) / (self.xlim[1] - self.xlim[0]) * (x1 - x0)
         v = y1 - (np.asarray(y, np.float64) - self.ylim[0]) / (self.ylim[1] - self.ylim[0]) * (y1 - y0)
@@ -86,7 +86,7 @@ class _Axes:
         cv2.putText(self.img, xlabel, ((x0 + x1 - tw) // 2, self.height - 10), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
         # vertical y label: draw on a strip and rotate
         (tw, th), _ = cv2.getTextSize(ylabel, _FONT, 0.45, 1)
-        strip = np.full((th + 8, tw + 4, 3), 255, np.uint8)
+        strip: np.ndarray = np.full((th + 8, tw + 4, 3), 255, np.uint8)
         cv2.putText(strip, ylabel, (2, th + 2), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
         strip = cv2.rotate(strip, cv2.ROTATE_90_COUNTERCLOCKWISE)
         sh, sw = strip.shape[:2]

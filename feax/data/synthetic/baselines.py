@@ -39,7 +39,7 @@ def baseline_scores(scenes: Sequence[Scene], batch_size: int = 32) -> dict[str, 
 
     scorer = PDMScorer()
     cols = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
-    acc = {b: {c: [] for c in cols} for b in BASELINES}
+    acc: dict[str, dict[str, list[np.ndarray]]] = {b: {c: [] for c in cols} for b in BASELINES}
     for i in range(0, len(scenes), batch_size):
         part = list(scenes[i : i + batch_size])
         batch = collate_scenes(part)

@@ -286,7 +286,8 @@ def _mix() -> dict[str, float]:
 
 def rejection_summary(man: Manifest, split: str | None = None) -> dict:
     """Drafts, rejections and reasons over the manifest's shards (one split or all)."""
-    drafts, reasons = 0, Counter()
+    drafts = 0
+    reasons: Counter[str] = Counter()
     n = 0
     for s, entries in man.shards.items():
         if split is not None and s != split:

@@ -79,6 +79,7 @@ class Stream:
     def path(self) -> Path:
         # most junction movements never get a vehicle: their concatenated paths are built lazily
         if self._path is None:
+            assert self._make is not None, "a Stream needs a path or a make()"
             self._path = self._make()
         return self._path
 

@@ -127,6 +127,7 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
     if kind == "merge":
         # the route follows the merging lane into its neighbour (lane change over the taper)
         s = axis.s
+        assert lane_end is not None  # set by the merge branch above
         s_a, s_b = m.tags["merge_s"], lane_end
         f = np.clip((s - s_a - 5.0) / (s_b - s_a - 5.0), 0.0, 1.0)
         d = -(ego_lane + 0.5) * w + w * (3 * f**2 - 2 * f**3)

@@ -144,7 +144,7 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
     }
 
 
-def _hist(values: Sequence[float], edges: Sequence[float]) -> list[tuple[str, int]]:
+def _hist(values: Sequence[float] | np.ndarray, edges: Sequence[float]) -> list[tuple[str, int]]:
     counts, _ = np.histogram(values, bins=np.asarray(edges, np.float64))
     labels = [f"[{edges[i]:g}, {edges[i + 1]:g})" for i in range(len(edges) - 1)]
     return list(zip(labels, counts.tolist()))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -210,7 +211,7 @@ def simulate_ego(
     lead_s: np.ndarray,
     lead_v: np.ndarray,
     lead_len: np.ndarray,
-    stop_lines: list[StopLine] = (),
+    stop_lines: Sequence[StopLine] = (),
 ) -> dict[str, np.ndarray]:
     """Kinematic-bicycle expert along `path` from rear-axle arc length `s_init` at t = -1.5 s.
 
@@ -259,8 +260,8 @@ def simulate_ego(
     out_steer = np.zeros(NUM_STEPS)
     out_s = np.zeros(NUM_STEPS)
     n_lead = lead_s.shape[1] if lead_s.ndim == 2 else 0
-    ls = lead_s.tolist() if n_lead else None
-    lv = lead_v.tolist() if n_lead else None
+    ls = lead_s.tolist() if n_lead else []
+    lv = lead_v.tolist() if n_lead else []
     llen = list(lead_len) if n_lead else []
     for i in range(NUM_STEPS):
         t = TIMES[i]
