@@ -206,12 +206,12 @@ def build_scene(
     if ego.static or ego.type not in VEHICLE_TYPES:
         raise ConversionSkip(f"obstacle {ego_id} is a {'static ' if ego.static else ''}{ego.type}, not a vehicle")
     need = np.arange(t0 - HISTORY_STEPS, t0 + FUTURE_STEPS + 1)
-    idx = [ego.index(int(k)) for k in need]
-    if any(i is None for i in idx):
+    found = [ego.index(int(k)) for k in need]
+    if any(i is None for i in found):
         raise ConversionSkip(f"ego {ego_id} is not recorded over steps {need[0]}..{need[-1]}")
     if t0 + AGENT_STEPS >= sc.num_steps:
         raise ConversionSkip(f"the scenario ends at step {sc.num_steps - 1}, before t0 + 5 s = {t0 + AGENT_STEPS}")
-    idx = np.asarray(idx)
+    idx = np.asarray(found)
     rear = ego_rear_axle_from_center(ego.xy[idx], ego.heading[idx])
     poses = np.concatenate([rear, ego.heading[idx, None]], 1)  # (56, 3) global rear axle
     i0 = HISTORY_STEPS
@@ -262,10 +262,10 @@ def build_scene(
         i = ego.index(k)
         if i is None:
             continue
-        lid = index.lanelet_at(ego.xy[i], float(ego.heading[i]), prefer=prev)
-        if lid is not None and lid != prev:
-            traversed.append(lid)
-            prev = lid
+        at = index.lanelet_at(ego.xy[i], float(ego.heading[i]), prefer=prev)
+        if at is not None and at != prev:
+            traversed.append(at)
+            prev = at
     start = index.lanelet_at(center_xy, float(ego.heading[k0]))
     if start is None:
         raise ConversionSkip(f"ego {ego_id} centre is in no lanelet at t0")
@@ -345,7 +345,7 @@ def build_scene(
 
 def ego_candidates(sc: CommonRoadScenario, stride: int = 20) -> list[tuple[int, int]]:
     """(ego id, t0 step) pairs: every recorded vehicle at t0 = first feasible step, then every `stride` steps."""
-    out = []
+    out: list[tuple[int, int]] = []
     last_t0 = sc.num_steps - 1 - AGENT_STEPS
     for tr in sc.tracks:
         if tr.static or tr.type not in VEHICLE_TYPES:

@@ -105,6 +105,20 @@ class CommonRoadScenario:
     path: str = ""
 
 
+def _float(text: str | None) -> float:
+    """float() of an XML text or attribute; an absent one (None) raises TypeError, as float(None)."""
+    if text is None:
+        raise TypeError("no value")
+    return float(text)
+
+
+def _int(text: str | None) -> int:
+    """int() of an XML text or attribute; an absent one (None) raises TypeError, as int(None)."""
+    if text is None:
+        raise TypeError("no value")
+    return int(text)
+
+
 def _num(elem: ET.Element | None, path: str, file: str, what: str) -> float:
     """A CommonRoad value: <exact> or the midpoint of <intervalStart>/<intervalEnd>, or a plain number."""
     node = elem.find(path) if elem is not None else None
@@ -113,11 +127,11 @@ def _num(elem: ET.Element | None, path: str, file: str, what: str) -> float:
     exact = node.find("exact")
     try:
         if exact is not None:
-            return float(exact.text)
+            return _float(exact.text)
         lo, hi = node.find("intervalStart"), node.find("intervalEnd")
         if lo is not None and hi is not None:
-            return 0.5 * (float(lo.text) + float(hi.text))
-        return float(node.text)
+            return 0.5 * (_float(lo.text) + _float(hi.text))
+        return _float(node.text)
     except (TypeError, ValueError):
         raise CommonRoadFormatError(f"{file}: {what}: <{path}> is not a number") from None
 
@@ -127,7 +141,7 @@ def _opt_num(elem: ET.Element, path: str, file: str, what: str) -> float:
 
 
 def _points(elem: ET.Element, file: str, what: str) -> np.ndarray:
-    pts = [(float(p.findtext("x")), float(p.findtext("y"))) for p in elem.findall("point")]
+    pts = [(_float(p.findtext("x")), _float(p.findtext("y"))) for p in elem.findall("point")]
     if not pts:
         raise CommonRoadFormatError(f"{file}: {what}: no <point>")
     return np.asarray(pts, np.float64)
@@ -139,10 +153,10 @@ def _shape_dims(shape: ET.Element | None, file: str, what: str) -> tuple[float, 
         raise CommonRoadFormatError(f"{file}: {what}: missing <shape>")
     rect = shape.find("rectangle")
     if rect is not None:
-        return float(rect.findtext("length")), float(rect.findtext("width"))
+        return _float(rect.findtext("length")), _float(rect.findtext("width"))
     circ = shape.find("circle")
     if circ is not None:
-        r = float(circ.findtext("radius"))
+        r = _float(circ.findtext("radius"))
         return 2 * r, 2 * r
     poly = shape.find("polygon")
     if poly is not None:
@@ -154,13 +168,13 @@ def _shape_dims(shape: ET.Element | None, file: str, what: str) -> tuple[float, 
 
 def _state(st: ET.Element, file: str, what: str) -> tuple[int, float, float, float, float, float]:
     pos = st.find("position")
-    if pos is None or pos.find("point") is None:
+    p = pos.find("point") if pos is not None else None
+    if p is None:
         raise CommonRoadFormatError(f"{file}: {what}: state without <position><point>")
-    p = pos.find("point")
     return (
         int(round(_num(st, "time", file, what))),
-        float(p.findtext("x")),
-        float(p.findtext("y")),
+        _float(p.findtext("x")),
+        _float(p.findtext("y")),
         _num(st, "orientation", file, what),
         _opt_num(st, "velocity", file, what),
         _opt_num(st, "acceleration", file, what),
@@ -187,7 +201,7 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
     bench = root.get("benchmarkID") or Path(file).stem
     lanelets: dict[int, Lanelet] = {}
     for el in root.findall("lanelet"):
-        lid = int(el.get("id"))
+        lid = _int(el.get("id"))
         what = f"lanelet {lid}"
         lb, rb = el.find("leftBound"), el.find("rightBound")
         if lb is None or rb is None:
@@ -200,14 +214,14 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
 
         def adj(el: ET.Element, tag: str) -> tuple[int, bool] | None:
             a = el.find(tag)
-            return None if a is None else (int(a.get("ref")), a.get("drivingDir", "same") == "same")
+            return None if a is None else (_int(a.get("ref")), a.get("drivingDir", "same") == "same")
 
         lanelets[lid] = Lanelet(
             id=lid,
             left=left,
             right=right,
-            predecessors=[int(e.get("ref")) for e in el.findall("predecessor")],
-            successors=[int(e.get("ref")) for e in el.findall("successor")],
+            predecessors=[_int(e.get("ref")) for e in el.findall("predecessor")],
+            successors=[_int(e.get("ref")) for e in el.findall("successor")],
             adjacent_left=adj(el, "adjacentLeft"),
             adjacent_right=adj(el, "adjacentRight"),
         )
@@ -215,12 +229,12 @@ def read_commonroad_xml(path: str | os.PathLike) -> CommonRoadScenario:
     for inter in root.findall("intersection"):
         for inc in inter.findall("incoming"):
             for tag in ("successorsRight", "successorsStraight", "successorsLeft"):
-                connectors.update(int(e.get("ref")) for e in inc.findall(tag))
+                connectors.update(_int(e.get("ref")) for e in inc.findall(tag))
     tracks: list[Track] = []
     max_step = 0
     for kind in ("dynamicObstacle", "staticObstacle"):
         for el in root.findall(kind):
-            oid = int(el.get("id"))
+            oid = _int(el.get("id"))
             what = f"{kind} {oid}"
             otype = (el.findtext("type") or "unknown").strip()
             length, width = _shape_dims(el.find("shape"), file, what)

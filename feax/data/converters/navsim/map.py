@@ -7,6 +7,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,7 @@ class LaneObj:
     kind: int  # PolygonType.LANE or LANE_CONNECTOR
     id: int
     roadblock_id: int
-    polygon: object
+    polygon: Any  # shapely geometry (optional dependency); None for a connector without one
     baseline: np.ndarray | None = None  # (n, 3) x, y, heading
     speed_limit: float = float("nan")
     outgoing: list = field(default_factory=list)  # LaneObj
@@ -66,7 +67,7 @@ class BlockObj:
 
     kind: str  # "roadblock" or "connector"
     id: int
-    polygon: object
+    polygon: Any  # shapely geometry (optional dependency)
     interior: list = field(default_factory=list)  # LaneObj in layer row order
     outgoing: list = field(default_factory=list)  # BlockObj
     incoming: list = field(default_factory=list)
@@ -116,7 +117,7 @@ class NuPlanMap:
                 poly,
                 speed_limit=_float(getattr(row, "speed_limit_mps", None)),
             )
-        conn_poly = {}
+        conn_poly: dict[int, Any] = {}
         gdf = df["gen_lane_connectors_scaled_width_polygons"]
         for row, poly in zip(gdf.itertuples(index=False), geom_of("gen_lane_connectors_scaled_width_polygons")):
             cid = _int_or_none(getattr(row, "lane_connector_fid", None))

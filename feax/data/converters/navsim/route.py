@@ -61,8 +61,8 @@ def _bfs(
         return [], False
     path = [end]
     node, d = end, end_depth
-    while parent.get((node.kind, node.id, d)) is not None:
-        node = parent[(node.kind, node.id, d)]
+    while (prev := parent.get((node.kind, node.id, d))) is not None:
+        node = prev
         d -= 1
         path.append(node)
     if forward:
@@ -78,7 +78,11 @@ def roadblock_candidates(m: NuPlanMap, pose: np.ndarray, route_ids: set[int]) ->
         blocks = [b for b in (m.nearest_block(xy, "roadblock"), m.nearest_block(xy, "connector")) if b is not None]
     if not blocks:
         raise ConversionSkip("the map has no roadblocks")
-    on, on_d, off, off_d, per_block = [], [], [], [], []
+    on: list[BlockObj] = []
+    off: list[BlockObj] = []
+    on_d: list[float] = []
+    off_d: list[float] = []
+    per_block: list[float] = []
     for b in blocks:
         best_d = math.inf
         for lane in b.interior:
@@ -113,6 +117,13 @@ def _remove_route_loops(m: NuPlanMap, ids: list[int]) -> list[int]:
     return ids
 
 
+def _block(m: NuPlanMap, bid: int) -> BlockObj:
+    """`m.block` of an id known to be in the map (checked by `correct_route`, or from its graph)."""
+    b = m.block(bid)
+    assert b is not None, bid
+    return b
+
+
 def correct_route(m: NuPlanMap, pose: np.ndarray, raw_ids: Sequence[int]) -> list[int]:
     """§4.2: de-duplicate, then Fix 1 (ego off route), Fix 2 (gaps), Fix 3 (loops)."""
     ids = list(dict.fromkeys(int(i) for i in raw_ids))
@@ -121,7 +132,7 @@ def correct_route(m: NuPlanMap, pose: np.ndarray, raw_ids: Sequence[int]) -> lis
             raise ConversionSkip(f"route roadblock {bid} is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR of the map")
     start, candidates = roadblock_candidates(m, pose, set(ids))
     if start.id not in ids:
-        path, found = _bfs(m.block(ids[0]), [c.id for c in candidates], BACKWARD_DEPTH, forward=False)
+        path, found = _bfs(_block(m, ids[0]), [c.id for c in candidates], BACKWARD_DEPTH, forward=False)
         if found:
             ids = [b.id for b in path[:-1]] + ids
         else:
@@ -131,7 +142,7 @@ def correct_route(m: NuPlanMap, pose: np.ndarray, raw_ids: Sequence[int]) -> lis
                 ids = [b.id for b in path] + ids[j + 1 :]
     inserts = []
     for i in range(len(ids) - 1):
-        a, b = m.block(ids[i]), m.block(ids[i + 1])
+        a, b = _block(m, ids[i]), _block(m, ids[i + 1])
         if a.id not in [e.id for e in b.incoming]:
             path, found = _bfs(a, [b.id], FORWARD_DEPTH, forward=True)
             if found and len(path) >= 3:
@@ -145,7 +156,7 @@ def correct_route(m: NuPlanMap, pose: np.ndarray, raw_ids: Sequence[int]) -> lis
 
 def route_dicts(m: NuPlanMap, ids: Sequence[int]) -> tuple[list[BlockObj], dict[tuple[int, int], LaneObj]]:
     """(blocks in route order, de-duplicated; ordered lane key -> lane of their interiors)."""
-    blocks = [m.block(i) for i in dict.fromkeys(ids)]
+    blocks = [_block(m, i) for i in dict.fromkeys(ids)]
     lanes: dict[tuple[int, int], LaneObj] = {}
     for b in blocks:
         for lane in b.interior:
@@ -234,8 +245,8 @@ def dijkstra_lanes(start: LaneObj, target_block: int, candidates: set[tuple[int,
         at_top = [i for i, d in enumerate(expanded_depth) if d == top]
         end = expanded[min(at_top, key=lambda i: (expanded_dist[i], i))]
     path = [end]
-    while parent.get(path[-1].key) is not None:
-        path.append(parent[path[-1].key])
+    while (prev := parent.get(path[-1].key)) is not None:
+        path.append(prev)
     return path[::-1], found
 
 
