@@ -164,7 +164,7 @@ class SceneExtras:
     def __init__(self, bev: Any = None, features_dir: str | None = None) -> None:
         self.bev = bev
         self.features_dir = features_dir
-        self._store = None
+        self._store: FeatureStore | None = None
 
     def __call__(self, scene: Scene) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from feax.data.converters.common import read_camera_paths
 from feax.data.features import FeatureStoreWriter
-from feax.data.scene import read_scenes, scene_files
+from feax.data.scene import Scene, read_scenes, scene_files
 
 EXTRA_HINT = 'pip install "feax[vlm]"'
 COMMAND_TEXT = ("turn left", "go straight", "turn right", "unknown")
@@ -132,7 +132,7 @@ def hidden_states(processor, model, images: Sequence, prompts: Sequence[str], la
 
 def iter_scene_images(
     paths: Sequence[str | os.PathLike], sensor_root: str | os.PathLike | None
-) -> Iterator[tuple[object, Path]]:
+) -> Iterator[tuple[Scene, Path]]:
     """(scene, front image path) of every scene under files/folders."""
 
     root = Path(sensor_root) if sensor_root is not None else None

@@ -212,20 +212,17 @@ def fit_profiles(ref: Tensor) -> tuple[Tensor, Tensor]:
 def _solve_tridiagonal_constant_off(diag: Tensor, off: float, rhs: Tensor) -> Tensor:
     """Thomas algorithm, rows in parallel: (M, m) diagonal, scalar off-diagonal, (M, m) rhs."""
     m = diag.shape[1]
-    c = [None] * m
-    g = [None] * m
     denom = diag[:, 0]
-    c[0] = off / denom
-    g[0] = rhs[:, 0] / denom
+    c = [off / denom]
+    g = [rhs[:, 0] / denom]
     for i in range(1, m):
         denom = diag[:, i] - off * c[i - 1]
-        c[i] = off / denom
-        g[i] = (rhs[:, i] - off * g[i - 1]) / denom
-    x = [None] * m
-    x[m - 1] = g[m - 1]
+        c.append(off / denom)
+        g.append((rhs[:, i] - off * g[i - 1]) / denom)
+    x = [g[m - 1]]  # back substitution, built from the last row up
     for i in range(m - 2, -1, -1):
-        x[i] = g[i] - c[i] * x[i + 1]
-    return torch.stack(x, 1)
+        x.append(g[i] - c[i] * x[-1])
+    return torch.stack(x[::-1], 1)
 
 
 # --------------------------------------------------------------------------------------------

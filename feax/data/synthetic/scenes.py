@@ -259,6 +259,7 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
     kind = kind or _choose(rng, SCENE_MIX)
     m = BUILDERS[kind](rng, ranges)
     path = m.ego_path
+    assert path is not None and m.route is not None  # every builder sets both
     ego = EgoParams(
         idm=IDMParams(
             a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))
@@ -378,6 +379,7 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
             near |= _overlap(proj, B[dk : LAST_CHECK_INDEX + 1 + dk], 0.3, 0.3)
         # movers that ever enter the route corridor ahead would block any planner that follows the
         # route (PDM-Closed included): only the ego's own leaders may stand on it
+        assert m.route is not None
         s_now = (
             float(ego_run["s"][T0_INDEX])
             if m.ego_path is m.route
@@ -399,11 +401,11 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
             Bm = B[T0_INDEX:, mv]
             cs, sn = np.cos(Bm[..., 2]), np.sin(Bm[..., 2])
             hl, hw = Bm[..., 3] / 2, Bm[..., 4] / 2
-            pts = [Bm[..., :2]] + [
+            parts = [Bm[..., :2]] + [
                 Bm[..., :2] + np.stack([fl * hl * cs - fw * hw * sn, fl * hl * sn + fw * hw * cs], -1)
                 for fl, fw in ((1, 1), (1, -1), (-1, 1), (-1, -1))
             ]
-            pts = np.stack(pts, -2)  # (T, M, 5, 2)
+            pts = np.stack(parts, -2)  # (T, M, 5, 2)
             d2 = ((pts[..., None, :] - corridor) ** 2).sum(-1).min(-1)  # (T, M, 5)
             on_route = (d2 < (PACIFICA.half_width + 0.35) ** 2).any(-1).any(0)
             for n, hit_route in zip(mv, on_route):
@@ -470,6 +472,7 @@ def _assemble(
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
     # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
+    assert m.route is not None
     s_start = (
         max(0.0, ego_run["s"][0] - 10.0)
         if m.ego_path is m.route

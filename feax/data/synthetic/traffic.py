@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -24,6 +24,12 @@ DT = 0.1
 T0_INDEX = 15  # t = 0 s
 NUM_STEPS = 66  # t = -1.5 ... 5.0 s
 TIMES = (np.arange(NUM_STEPS) - T0_INDEX) * DT
+
+
+class PathLookup(Protocol):
+    """paths[k]: the path of stream k (a list, or a lazy view of a map's streams)."""
+
+    def __getitem__(self, k: int, /) -> Path: ...
 
 
 @dataclass
@@ -84,7 +90,7 @@ def idm_accel(
     return p_a * (free - inter)
 
 
-def simulate_vehicles(vehicles: list[Vehicle], paths: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def simulate_vehicles(vehicles: list[Vehicle], paths: PathLookup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roll the traffic vehicles out.
 
     Returns:
