@@ -8,6 +8,10 @@ import platform
 import time
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+if TYPE_CHECKING:
+    from feax.planner import DiffusionPlanner
 
 HELP = "latency breakdown of a planner: encoder, denoiser steps, SDF, guidance, scorer (JSON + Markdown)"
 DESCRIPTION = """\
@@ -115,7 +119,7 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
 
     device = torch.device(device_name)
     model, dm = ev.load_model(configs, ckpt)
-    planner = getattr(model, "eval_planner", None) or model.planner
+    planner = cast("DiffusionPlanner", getattr(model, "eval_planner", None) or model.planner)
     planner = planner.to(device).eval()
     if not bool(planner.normalizer.ready):
         # fresh weights without data statistics: NAVSIM's ranges (timings do not depend on them)
@@ -133,7 +137,8 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
     extras = ev.extras_transform(dm)
     measure = _timer(device)
     scorer = PDMScorer()
-    drivable = [g for g in planner.guidance if hasattr(g, "window")]
+    # any operator with an SDF window (duck-typed: a plugin's too)
+    drivable: list[Any] = [g for g in planner.guidance if hasattr(g, "window")]
     num_steps = len(planner.inference_timesteps)
     num_guided = planner.guidance_schedule.num_guided_steps if len(planner.guidance) else 0
     results: dict[str, dict] = {}

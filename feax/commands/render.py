@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 HELP = "BEV pictures of chosen or worst scenes with their plans (and the evaluation plots)"
 DESCRIPTION = """\
@@ -126,8 +130,15 @@ def run(args: argparse.Namespace) -> int:
     for k, t in enumerate(chosen):
         row = by_token.get(t)
         info = ev._caption(row) if row else None
+        mid = inter.get(t, {})
         img = viz.render_scene(
-            scenes[t], plans.get(t), view=view, info=info, show_expert=not args.no_expert, **inter.get(t, {})
+            scenes[t],
+            plans.get(t),
+            view=view,
+            info=info,
+            show_expert=not args.no_expert,
+            plan_before_guidance=mid.get("plan_before_guidance"),
+            x0_steps=mid.get("x0_steps"),
         )
         path = viz.save_png(out_dir / f"{k:02d}_{ev._safe(t)}.png", img)
         images.append(img)
@@ -144,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_proposals(path: str, proposal: int) -> "dict[str, object]":
+def _read_proposals(path: str, proposal: int) -> dict[str, np.ndarray]:
     import numpy as np  # startup
 
     from feax.data.proposals import read_proposals  # startup

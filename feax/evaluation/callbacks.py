@@ -65,13 +65,14 @@ def _extract(outputs: Any) -> tuple[Tensor | None, Any]:
 def _plans_of(pl_module: pl.LightningModule, batch: SceneBatch, outputs: Any) -> tuple[Tensor, Any]:
     traj, scores = _extract(outputs)
     if traj is None:
-        if not hasattr(pl_module, "plan"):
+        plan = getattr(pl_module, "plan", None)
+        if plan is None:
             raise RuntimeError(
                 f"{type(pl_module).__name__}.test_step returned no trajectories and the module has no plan(batch) method; "
                 "return {'trajectories': (B, G, H, 3)} (optionally with 'scores') from test_step"
             )
         with torch.no_grad():
-            traj = pl_module.plan(batch)
+            traj = plan(batch)
     return traj, scores
 
 
@@ -131,7 +132,7 @@ class ResultsWriter(pl.Callback):
         self._rows: list[dict[str, Any]] = []
         self._plans: list[np.ndarray] = []
         self._worst: list[_Candidate] = []  # min-heap on key: its root is the least bad scene kept
-        self._scorer = None
+        self._scorer: PDMScorer | None = None
 
     def resolve_dir(self, trainer: pl.Trainer) -> Path:
         if self.output_dir:
@@ -298,10 +299,11 @@ class BEVImageLogger(pl.Callback):
         sub = batch.select(list(range(n)))
         traj, _ = _extract(outputs)
         if traj is None:
-            if not hasattr(pl_module, "plan"):
+            plan_fn = getattr(pl_module, "plan", None)
+            if plan_fn is None:
                 return
             with torch.no_grad():
-                traj = pl_module.plan(sub)
+                traj = plan_fn(sub)
         plan = (traj[:, 0] if traj.ndim == 4 else traj)[:n].detach().float().cpu()
         img = viz.tile(
             [viz.render_scene(sub, plan[i], index=i, view=viz.BEVView(pixels_per_metre=4.0)) for i in range(n)],

@@ -15,7 +15,7 @@ import glob
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Iterable, Literal, cast
 
 import torch
 from torch import Tensor, nn
@@ -174,7 +174,10 @@ class GRPOModule(ILModule):
         self.clip_ratio = clip_ratio
         self.updates_per_group = int(updates_per_group)
         self.advantage_eps = float(advantage_eps)
-        self.advantage_clip_quantiles = None if advantage_clip_quantiles is None else tuple(advantage_clip_quantiles)
+        self.advantage_clip_quantiles: tuple[float, float] | None = None
+        if advantage_clip_quantiles is not None:
+            lo, hi = advantage_clip_quantiles  # a list when parsed from YAML
+            self.advantage_clip_quantiles = (lo, hi)
         self.rollout_guidance = rollout_guidance
         self.gradient_clip_val = gradient_clip_val
         self._restored = False
@@ -306,6 +309,7 @@ class GRPOModule(ILModule):
     def training_step(self, batch: SceneBatch, batch_idx: int) -> Tensor:
         opt = self.optimizers()
         sched = self.lr_schedulers()
+        assert not isinstance(opt, list) and not isinstance(sched, list)  # one of each (configure_optimizers)
         group = self.collect(batch)
         t0 = time.perf_counter()
         teacher = self.teacher_chains(batch) if self.bc_weight > 0 else None
@@ -314,7 +318,8 @@ class GRPOModule(ILModule):
             opt.zero_grad()
             self.manual_backward(terms["loss"])
             if self.gradient_clip_val is not None:
-                self.clip_gradients(opt, gradient_clip_val=self.gradient_clip_val, gradient_clip_algorithm="norm")
+                # Lightning's manual-optimisation pattern; its annotation wants the unwrapped optimizer
+                self.clip_gradients(opt, gradient_clip_val=self.gradient_clip_val, gradient_clip_algorithm="norm")  # type: ignore[arg-type]
             opt.step()
         if sched is not None:
             sched.step()
@@ -330,7 +335,7 @@ class GRPOModule(ILModule):
         logs: dict[str, Tensor] = {f"train/{k}": v for k, v in terms.items()}
         logs["train/reward/total/mean"] = group.total.mean()
         logs["train/reward/total/std"] = group.total.std()
-        for rew in self.rewards:
+        for rew in cast(Iterable[Reward], self.rewards):
             name = type(rew).__name__
             r = group.rewards[name]
             logs[f"train/reward/{name}/mean"] = r.mean()
@@ -344,8 +349,8 @@ class GRPOModule(ILModule):
         logs["train/rollout/curvature_violation_rate"] = curvature_profile(traj[..., :2]).violation.float().mean()
         for key, value in advantage_statistics(group.advantages, group.total, self.advantage_eps).items():
             logs[f"train/adv/{key}"] = value
-        for key, value in self.last_timing.items():
-            logs[f"train/time/{key}_s"] = torch.tensor(value)
+        for key, seconds in self.last_timing.items():
+            logs[f"train/time/{key}_s"] = torch.tensor(seconds)
         self.log_dict({k: v.detach().float() for k, v in logs.items()}, batch_size=B, sync_dist=False)
         self.log("train/reward", group.total.mean().detach(), batch_size=B, prog_bar=True, sync_dist=False)
 

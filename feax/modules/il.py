@@ -11,14 +11,14 @@ from __future__ import annotations
 import copy
 import math
 import zlib
-from typing import Any
+from typing import Any, Iterable, cast
 
 import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
-from torchmetrics import MeanMetric, MetricCollection
+from torchmetrics import MeanMetric, Metric, MetricCollection
 
-from feax.guidance.base import GuidanceContext
+from feax.guidance.base import GuidanceContext, GuidanceOperator
 from feax.metrics.displacement import DisplacementError
 from feax.metrics.pdms import PlanningScore
 from feax.metrics.violations import (
@@ -33,7 +33,7 @@ from feax.types import SceneBatch
 try:  # the context variable LightningCLI sets while it instantiates the model (private to Lightning)
     from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
 except ImportError:  # pragma: no cover - a future Lightning without it
-    _given_hyperparameters = None
+    _given_hyperparameters = None  # type: ignore[assignment]
 
 # the metric classes moved to feax.metrics; importable from here as before
 __all__ = ["DisplacementError", "ILModule", "PlanningScore", "ViolationCountsBySpeed", "warmup_cosine"]
@@ -81,7 +81,8 @@ class ILModule(pl.LightningModule):
         self.planner = planner
         self.lr = lr
         self.weight_decay = weight_decay
-        self.betas = tuple(betas)
+        beta1, beta2 = betas  # a list when parsed from YAML
+        self.betas = (beta1, beta2)
         self.warmup_steps = warmup_steps
         self.min_lr_ratio = min_lr_ratio
         self.ema_decay = ema_decay
@@ -143,13 +144,15 @@ class ILModule(pl.LightningModule):
             return
         with torch.no_grad():
             d = self.ema_decay
+            assert d is not None  # set whenever ema_planner is
             for pe, p in zip(self.ema_planner.parameters(), self.planner.parameters()):
                 pe.lerp_(p.detach(), 1.0 - d)
             for be, b in zip(self.ema_planner.buffers(), self.planner.buffers()):
                 be.copy_(b)
 
     def configure_optimizers(self) -> Any:
-        decay, no_decay = [], []
+        decay: list[nn.Parameter] = []
+        no_decay: list[nn.Parameter] = []
         for name, p in self.planner.named_parameters():
             if not p.requires_grad:
                 continue
@@ -178,18 +181,22 @@ class ILModule(pl.LightningModule):
         """Plan, score sample 0 once, update the metrics; returns the (B, G, H, 3) plans and the
         (B, 1) PDMResult of sample 0 (the callbacks reuse both)."""
         traj = self.plan(batch)
-        scores = metrics["planning"].score(traj[:, 0], batch)
+        planning = metrics["planning"]
+        assert isinstance(planning, PlanningScore)
+        scores = planning.score(traj[:, 0], batch)
         # MetricCollection passes `scores` only to the metrics whose update takes it
         metrics.update(traj[:, 0], batch, scores=scores)
         if guidance_cost is not None and len(guidance_cost):
             context = GuidanceContext(batch=batch, scene_index=torch.arange(batch.batch_size, device=traj.device))
             with torch.no_grad():
-                for name, op in zip(self._guidance_names, self.eval_planner.guidance):
-                    guidance_cost[name].update(op.cost(traj[:, 0].float(), context).float())
+                ops = cast(Iterable[GuidanceOperator], self.eval_planner.guidance)
+                for name, op in zip(self._guidance_names, ops):
+                    cast(MeanMetric, guidance_cost[name]).update(op.cost(traj[:, 0].float(), context).float())
         return traj, scores
 
     def _log_guidance_cost(self, stage: str, costs: nn.ModuleDict) -> None:
         for name, metric in costs.items():
+            assert isinstance(metric, Metric)
             if metric.update_count:
                 self.log(f"{stage}/guidance_cost/{name}", metric.compute(), sync_dist=False)
             metric.reset()
