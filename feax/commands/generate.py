@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
     parser.add_argument(
-        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)"
+        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v<generator version>)"
     )
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
     parser.add_argument("--val", type=int, default=DEFAULT_SIZES["val"], help="validation scenes (default %(default)s)")

@@ -95,7 +95,7 @@ class TrajectoryNormalizer(nn.Module):
         if not bool(self.ready):
             raise RuntimeError(
                 "TrajectoryNormalizer(source='datamodule') has no ranges yet: fit with a datamodule that "
-                "exposes `stats`, or load a checkpoint trained that way"
+                "exposes `stats`, or load a checkpoint trained that way (e.g. feax test --ckpt_path ...)"
             )
 
     def normalize(self, x: Tensor) -> Tensor:

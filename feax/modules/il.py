@@ -128,6 +128,8 @@ class ILModule(pl.LightningModule):
         # checkpoint's stored ranges always win over the datamodule's
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         stats = getattr(dm, "stats", None)
+        if stats is None and stage != "fit":
+            return  # evaluation on scene files without a train split: the ranges come from the checkpoint
         for p in (self.planner, self.ema_planner):
             if p is not None and p.normalizer.source == "datamodule" and not bool(p.normalizer.ready):
                 p.fit_normalizer(stats)

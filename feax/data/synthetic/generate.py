@@ -39,7 +39,7 @@ from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
 from feax.scoring.pdm_closed import pdm_closed_trajectory
 
 GENERATOR = "feax.data.synthetic"
-GENERATOR_VERSION = "2"  # bump whenever the same seed would give different scenes
+GENERATOR_VERSION = "3"  # bump whenever the same seed would give different scenes
 MAX_ATTEMPTS = 40
 DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 # PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the

@@ -15,6 +15,7 @@ from feax.data.synthetic.layout import (
     Stream,
     _u,
     add_road,
+    draw_blocks,
     lane_center,
     reverse,
 )
@@ -77,14 +78,21 @@ def build_intersection(rng: np.random.Generator, r: MapRanges, kind: str) -> Sce
             arc = _fillet(C, S - W, -un, -u)
             ring.extend(arc[1:-1])
         # a gap of pi (missing arm) is a straight edge to the next mouth
-    m.add(PolygonType.INTERSECTION, np.asarray(ring))
+    ring_a = np.asarray(ring)
+    if rng.random() < 0.6:
+        # irregular outlines as surveyed maps draw them: every vertex pushed outwards along its
+        # ray from the centre by up to 1 m (the ring stays star-shaped, hence simple)
+        rad = np.hypot(ring_a[:, 0], ring_a[:, 1])[:, None]
+        ring_a = ring_a * (1.0 + rng.uniform(0.0, 1.0, (len(ring_a), 1)) / np.maximum(rad, 1e-6))
+    m.add(PolygonType.INTERSECTION, ring_a)
     speed = float(rng.uniform(8.0, 14.0))
     m.speed_limit = speed
     axes, lanes = {}, {}
     for a in arms:
         axis = Path.from_curvature((S * math.cos(a), S * math.sin(a), a), [(La, 0.0)])
         axes[a] = axis
-        lanes[a] = add_road(m, axis, n, n, w, shoulder, shoulder, block_m=40.0)
+        block_m, overlap = draw_blocks(rng, r)
+        lanes[a] = add_road(m, axis, n, n, w, shoulder, shoulder, block_m=block_m, block_overlap_m=overlap)
 
     memo: dict[tuple[float, int, bool], Path] = {}
 

@@ -43,6 +43,11 @@ class MapRanges:
     shoulder: tuple[float, float] = (0.0, 1.0)
     junction_shoulder: tuple[float, float] = (0.5, 1.5)
     traffic_density: float = 1.0  # scales the number of traffic vehicles
+    # multi-lane one-way carriageways (measured: US-101 lanelets 3.3-3.84 m, p5-p95)
+    highway_lane_width: tuple[float, float] = (3.3, 3.9)
+    # roadblock pieces: lengths along the road, and how far neighbouring pieces overlap
+    block_length: tuple[float, float] = (20.0, 80.0)
+    block_overlap: tuple[float, float] = (0.3, 3.0)
 
 
 TRAIN_RANGES = MapRanges()
@@ -58,6 +63,7 @@ HARD_RANGES = MapRanges(
     shoulder=(0.0, 0.3),
     junction_shoulder=(0.2, 0.5),
     traffic_density=1.8,
+    highway_lane_width=(2.75, 2.9),
 )
 
 
@@ -137,6 +143,8 @@ def add_road(
     block_m: float = 40.0,
     outer_offset: np.ndarray | None = None,
     lane_end_s: float | None = None,
+    inner_shoulder: float = 0.0,
+    block_overlap_m: float = 0.0,
 ) -> dict[str, list]:
     """Add a two-way road around `axis` (forward lanes right of it, backward lanes left).
 
@@ -144,6 +152,10 @@ def add_road(
         outer_offset: optional (M,) lateral offset of the forward side's outer edge (negative),
             for merges where the outermost lane tapers away.
         lane_end_s: arc length where the outermost forward lane ends (merges).
+        inner_shoulder: drivable width left of the axis on a one-way road (``n_bwd == 0``):
+            the median side of a divided carriageway.
+        block_overlap_m: each ROADBLOCK piece reaches this far into its neighbours (real
+            converters' drivable pieces overlap); lanes still abut.
 
     Returns:
         ``{"fwd": [[ids of lane j per block] for j], "bwd": [...], "blocks": [(s0, s1)]}`` and the
@@ -158,9 +170,12 @@ def add_road(
         s0, s1 = edges[b], edges[b + 1]
         idx = boundary_indices(axis, s0, s1)
         res["blocks"].append((s0, s1))
-        m.add(PolygonType.ROADBLOCK, strip_polygon(axis, idx, out_fwd, 0.0))
+        bidx = idx
+        if block_overlap_m > 0.0:
+            bidx = boundary_indices(axis, s0 - (block_overlap_m if b else 0.0), s1 + block_overlap_m)
+        m.add(PolygonType.ROADBLOCK, strip_polygon(axis, bidx, out_fwd, 0.0 if n_bwd else inner_shoulder))
         if n_bwd:
-            m.add(PolygonType.ROADBLOCK, strip_polygon(axis, idx, 0.0, n_bwd * width + shoulder_l))
+            m.add(PolygonType.ROADBLOCK, strip_polygon(axis, bidx, 0.0, n_bwd * width + shoulder_l))
         for j in range(n_fwd):
             lo = -(j + 1) * width
             if j == n_fwd - 1 and outer_offset is not None:
@@ -207,3 +222,55 @@ def _speed_for_radius(rng: np.random.Generator, radius: float) -> float:
     if radius < 200:
         return float(rng.uniform(11.0, 16.0))
     return float(rng.uniform(13.0, 22.0))
+
+
+def draw_blocks(rng: np.random.Generator, r: MapRanges) -> tuple[float, float]:
+    """(block length, overlap) of a road's ROADBLOCK pieces: abutting pieces of a drawn length
+    (40 %), overlapping pieces (40 %) or one piece per direction over the whole road (20 %)."""
+    u = rng.random()
+    length = float(rng.uniform(*r.block_length))
+    if u < 0.4:
+        return length, 0.0
+    if u < 0.8:
+        return length, float(rng.uniform(*r.block_overlap))
+    return 1e9, 0.0
+
+
+def add_edge_pieces(
+    m: SceneMap, rng: np.random.Generator, axis: Path, edge: Callable[[float], float], s_lo: float, s_hi: float
+) -> None:
+    """Drivable pieces off a road edge whose outlines run across the lanes: bays and driveways
+    (ROADBLOCK trapezoids, 3-9 m wide, 2-6 m deep, flared) or a car park beside the road
+    (CARPARK_AREA, 12-35 m by 8-25 m, a few parked cars).
+
+    Args:
+        edge: s -> signed lateral offset of the road edge at arc length s (negative: right side);
+            the piece extends away from the road.
+        s_lo, s_hi: the stretch of `axis` the pieces are placed on.
+    """
+    for _ in range(int(rng.integers(1, 4))):
+        sc = float(rng.uniform(s_lo, s_hi))
+        d0 = edge(sc)
+        side = -1.0 if d0 < 0 else 1.0
+        if rng.random() < 0.3:
+            along, depth, kind = float(rng.uniform(12.0, 35.0)), float(rng.uniform(8.0, 25.0)), PolygonType.CARPARK_AREA
+            far = along * float(rng.uniform(0.8, 1.2))
+        else:
+            along, depth, kind = float(rng.uniform(3.0, 9.0)), float(rng.uniform(2.0, 6.0)), PolygonType.ROADBLOCK
+            far = along * float(rng.uniform(0.4, 1.0))
+        # corners (s, lateral offset): the mouth overlaps the road by 0.3 m
+        pts = [(sc - along / 2, d0 - side * 0.3), (sc + along / 2, d0 - side * 0.3)]
+        pts += [(sc + far / 2, d0 + side * depth), (sc - far / 2, d0 + side * depth)]
+        ring = []
+        for s_, d_ in pts:
+            p = axis.at(s_)
+            ring.append(p[:2] + d_ * np.array([-math.sin(p[2]), math.cos(p[2])]))
+        m.add(kind, np.asarray(ring))
+        if kind == PolygonType.CARPARK_AREA:
+            p = axis.at(sc)
+            n = np.array([-math.sin(p[2]), math.cos(p[2])])
+            t = np.array([math.cos(p[2]), math.sin(p[2])])
+            for _ in range(int(rng.integers(0, 6))):
+                a, b = float(rng.uniform(-0.35, 0.35)) * far, d0 + side * float(rng.uniform(3.0, max(3.5, depth - 3.0)))
+                xy = p[:2] + a * t + b * n
+                m.parking.append((float(xy[0]), float(xy[1]), float(p[2] + side * math.pi / 2 + rng.normal(0, 0.1))))

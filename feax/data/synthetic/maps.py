@@ -28,7 +28,9 @@ from feax.data.synthetic.layout import (
     SceneMap,
     Stream,
     _speed_for_radius,
+    add_edge_pieces,
     add_road,
+    draw_blocks,
     lane_center,
     log_uniform,
     reverse,
@@ -50,6 +52,7 @@ __all__ = [
     "Stream",
     "add_road",
     "build_carpark",
+    "build_highway",
     "build_intersection",
     "build_road",
     "lane_center",
@@ -70,6 +73,10 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
     if kind in ("merge", "lane_change"):
         n_fwd = max(2, n_fwd)
     n_bwd = 1 if narrow else int(rng.choice([1, 2], p=[0.6, 0.4]))
+    # one-way carriageways (divided roads, one-way streets): the drivable edge is left of the lanes
+    oneway = kind in ("straight", "curve") and rng.random() < 0.2
+    if oneway:
+        n_bwd = 0
     shoulder_r = float(rng.uniform(*r.shoulder))
     shoulder_l = float(rng.uniform(*r.shoulder))
     parking_strip = 0.0
@@ -117,13 +124,29 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
         outer = full + (merged - full) * (3 * f**2 - 2 * f**3)
         lane_end = s_b
         m.tags["merge_s"] = s_a
-    lanes = add_road(m, axis, n_fwd, n_bwd, w, shoulder_r, shoulder_l, outer_offset=outer, lane_end_s=lane_end)
+    block_m, overlap = draw_blocks(rng, r)
+    lanes = add_road(
+        m,
+        axis,
+        n_fwd,
+        n_bwd,
+        w,
+        shoulder_r,
+        shoulder_l,
+        block_m=block_m,
+        outer_offset=outer,
+        lane_end_s=lane_end,
+        inner_shoulder=shoulder_l if oneway else 0.0,
+        block_overlap_m=overlap,
+    )
     m.route_lane_ids = [i for j in lanes["fwd"] for i in j]
     ego_lane = n_fwd - 1 if kind == "merge" else int(rng.integers(0, n_fwd))
     if kind == "lane_change":
         ego_lane = int(rng.integers(1, n_fwd)) if rng.random() < 0.5 else 0
     m.route = lane_center(axis, ego_lane, w)
     m.ego_path = m.route
+    if kind in ("straight", "curve"):
+        m.ego_path = wander(rng, m.route)
     if kind == "merge":
         # the route follows the merging lane into its neighbour (lane change over the taper)
         s = axis.s
@@ -183,7 +206,85 @@ def build_road(rng: np.random.Generator, r: MapRanges, kind: str) -> SceneMap:
     half = 0.5 * (n_fwd * w + n_bwd * w)
     for _ in range(2):
         m.crossings.append((pre + float(rng.uniform(5.0, 50.0)), half + 1.5))
+    # bays, driveways and car parks off the road edges (not on merges, whose edge tapers)
+    if kind != "merge" and m.curve_radius > 150.0 and rng.random() < 0.4:
+        right_edge = -(n_fwd * w + shoulder_r)
+        left_edge = n_bwd * w + shoulder_l if n_bwd else shoulder_l
+        add_edge_pieces(
+            m, rng, axis, lambda _s: right_edge if rng.random() < 0.6 else left_edge, pre - 30.0, pre + 100.0
+        )
     m.tags.update(lane_width=w, n_fwd=n_fwd, n_bwd=n_bwd)
+    return m
+
+
+def wander(rng: np.random.Generator, route: Path, p: float = 0.6) -> Path:
+    """The route with the small, slow lateral wander of a human driver (with probability `p`):
+    an offset c + A sin(2 pi s / lambda + phi), |c| + A <= 0.45 m, lambda 80-250 m."""
+    if rng.random() >= p:
+        return route
+    amp = float(rng.uniform(0.0, 0.3))
+    c = float(rng.uniform(-0.15, 0.15))
+    lam = float(rng.uniform(80.0, 250.0))
+    phi = float(rng.uniform(0.0, 2 * math.pi))
+    d = c + amp * np.sin(2 * math.pi * route.s / lam + phi)
+    return Path.from_points(route.offset_points(d), route.ds)
+
+
+def build_highway(rng: np.random.Generator, r: MapRanges) -> SceneMap:
+    """A one-way multi-lane carriageway (3-6 lanes, a median edge on the left, shoulders), straight
+    or gently curved (radius 300-2000 m), with dense traffic in every lane (ahead of and behind
+    the ego) at a congested to free-flow speed; the expert keeps its lane (wandering a little)
+    or changes to a neighbouring lane (20 %)."""
+    m = SceneMap(kind="highway")
+    w = float(rng.uniform(*r.highway_lane_width))
+    n = int(rng.choice([3, 4, 5, 6], p=[0.3, 0.3, 0.25, 0.15]))
+    shoulder_r = float(rng.uniform(0.0, 0.5)) if rng.random() < 0.5 else float(rng.uniform(1.5, 3.0))
+    inner = float(rng.uniform(0.0, 1.5))
+    pre = 90.0
+    if rng.random() < 0.5:
+        segs, smooth = [(pre, 0.0), (130.0, 0.0)], 0.0
+    else:
+        R = log_uniform(rng, 300.0, 2000.0)
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        segs, smooth = [(pre - 40.0, 0.0), (170.0, sign / R)], 20.0
+        m.curve_radius = R
+    axis = Path.from_curvature((-pre, 0.0, 0.0), segs, smooth_m=smooth)
+    # traffic regime: congested, dense, free flow (NGSIM US-101 t0 speeds: 1.5-17 m/s)
+    u = rng.random()
+    flow = float(rng.uniform(2.0, 8.0) if u < 0.3 else (rng.uniform(8.0, 15.0) if u < 0.8 else rng.uniform(15.0, 25.0)))
+    m.speed_limit = float(rng.uniform(max(flow, 20.0), max(flow + 2.0, 29.0)))
+    m.tags["flow"] = flow
+    block_m, overlap = draw_blocks(rng, r)
+    lanes = add_road(m, axis, n, 0, w, shoulder_r, 0.0, block_m=block_m, inner_shoulder=inner, block_overlap_m=overlap)
+    m.route_lane_ids = [i for j in lanes["fwd"] for i in j]
+    ego_lane = int(rng.integers(0, n))
+    m.route = lane_center(axis, ego_lane, w)
+    m.ego_path = wander(rng, m.route)
+    if rng.random() < 0.2:
+        target = ego_lane - 1 if (ego_lane > 0 and (ego_lane == n - 1 or rng.random() < 0.5)) else ego_lane + 1
+        s_lc = pre + float(rng.uniform(-15.0, 10.0))
+        length = float(rng.uniform(40.0, 80.0))
+        f = np.clip((axis.s - s_lc) / length, 0.0, 1.0)
+        d = -(ego_lane + 0.5) * w + (ego_lane - target) * w * (3 * f**2 - 2 * f**3)
+        m.ego_path = Path.from_points(axis.offset_points(d), axis.ds)
+        m.tags["lane_change_target"] = target
+    m.streams.append(Stream(m.ego_path, flow, "ego"))
+    for j in range(n):
+        lane_flow = flow * float(rng.uniform(0.8, 1.15))
+        if j != ego_lane:
+            m.streams.append(Stream(lane_center(axis, j, w), lane_flow, "same"))
+        else:
+            # vehicles behind the ego in its own lane (they are culled if they come close)
+            m.streams.append(Stream(m.route, lane_flow, "follow"))
+    m.ego_s0 = (pre - 40.0, pre + 40.0)
+    if shoulder_r > 1.5 and rng.random() < 0.3:
+        for sp in rng.uniform(pre - 10.0, pre + 100.0, int(rng.integers(2, 6))):
+            p = axis.at(sp)
+            nrm = np.array([-math.sin(p[2]), math.cos(p[2])])
+            xy = p[:2] + nrm * (-(n * w) - shoulder_r / 2)
+            m.static_spots.append((float(xy[0]), float(xy[1]), float(p[2])))
+    m.command = STRAIGHT
+    m.tags.update(lane_width=w, n_fwd=n, n_bwd=0)
     return m
 
 
@@ -196,5 +297,6 @@ BUILDERS = {
     "intersection": lambda rng, r: build_intersection(rng, r, "intersection"),
     "t_junction": lambda rng, r: build_intersection(rng, r, "t_junction"),
     "carpark": build_carpark,
+    "highway": build_highway,
 }
 SCENE_TYPES = tuple(BUILDERS)

@@ -38,14 +38,15 @@ from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
 
 # scene type -> probability (the mix is tuned so the benchmark discriminates; see docs/synthetic.md)
 SCENE_MIX = {
-    "straight": 0.12,
-    "curve": 0.18,
-    "merge": 0.07,
-    "lane_change": 0.06,
-    "narrow": 0.11,
-    "intersection": 0.18,
-    "t_junction": 0.12,
-    "carpark": 0.16,
+    "straight": 0.10,
+    "curve": 0.16,
+    "merge": 0.06,
+    "lane_change": 0.05,
+    "narrow": 0.10,
+    "intersection": 0.16,
+    "t_junction": 0.11,
+    "carpark": 0.14,
+    "highway": 0.12,
 }
 LAST_CHECK_INDEX = T0_INDEX + 40  # t = 4.0 s, the end of the expert future
 FUTURE_INDICES = T0_INDEX + 5 * np.arange(1, 9)  # t = 0.5 ... 4.0 s
@@ -111,7 +112,10 @@ LEAD_MIX = {
     "intersection": {"none": 0.1, "cruise": 0.1, "queue": 0.5, "brake": 0.1, "stopped": 0.2},
     "t_junction": {"none": 0.1, "cruise": 0.1, "queue": 0.5, "brake": 0.1, "stopped": 0.2},
     "carpark": {"none": 0.4, "cruise": 0.1, "queue": 0.2, "stopped": 0.3},
+    "highway": {"none": 0.05, "cruise": 0.55, "brake": 0.2, "queue": 0.2},
 }
+TRUCK_SHARE = {"highway": 0.12}  # share of traffic vehicles (not the ego's leaders) that are trucks / buses
+TRUCK_SHARE_DEFAULT = 0.04
 
 
 def _place_traffic(
@@ -122,21 +126,26 @@ def _place_traffic(
     s_ego = s_t0 - 1.5 * v0  # approximate ego position at t = -1.5 s
     v_ego0 = v0
 
+    p_truck = TRUCK_SHARE.get(m.kind, TRUCK_SHARE_DEFAULT)
+
     def veh(stream, s, v, v_des, **kw):
+        # leaders are placed by their front gap assuming a car; trucks drive in the other streams
+        truck = stream != 0 and rng.random() < p_truck
         return Vehicle(
             stream=stream,
             s=s,
             v=v,
             v_des=v_des,
-            length=float(rng.uniform(4.2, 5.2)),
-            width=float(rng.uniform(1.75, 2.05)),
+            length=float(rng.uniform(7.0, 13.0) if truck else rng.uniform(4.2, 5.2)),
+            width=float(rng.uniform(2.3, 2.6) if truck else rng.uniform(1.75, 2.05)),
             idm=IDMParams(a_max=float(rng.uniform(1.0, 2.0)), b=2.0, s0=2.0, T=float(rng.uniform(1.0, 1.8))),
             **kw,
         )
 
     front = s_ego + PACIFICA.front_length
     if lead == "cruise":
-        v_l = v0 * float(rng.uniform(0.6, 1.05))
+        # in highway traffic the leader drives with the flow (the ego matches it)
+        v_l = v0 * float(rng.uniform(0.85, 1.15) if m.kind == "highway" else rng.uniform(0.6, 1.05))
         gap = 2.0 + v0 * float(rng.uniform(1.2, 2.5)) + float(rng.uniform(0, 10))
         vehicles.append(veh(0, front + gap + 2.4, v_l, max(v_l, 1.0)))
     elif lead == "brake":
@@ -175,8 +184,11 @@ def _place_traffic(
             )
             pos += 4.8 + float(rng.uniform(2.0, 3.5))
         vehicles.sort(key=lambda a: a.s)
-    # other streams: same-direction neighbours, oncoming, crossing
     dens = r.traffic_density
+    if m.kind == "highway":
+        _platoons(rng, m, vehicles, veh, s_ego, v_ego0, dens)
+        return vehicles, v_ego0
+    # other streams: same-direction neighbours, oncoming, crossing
     for k, st in enumerate(m.streams[1:], start=1):
         n = {
             "same": rng.poisson(1.2 * dens),
@@ -195,6 +207,34 @@ def _place_traffic(
             beh = "stopped" if (st.kind == "same" and rng.random() < 0.15) else "cruise"
             vehicles.append(veh(k, sp, 0.0 if beh == "stopped" else v, v, behaviour=beh))
     return vehicles, v_ego0
+
+
+def _platoons(
+    rng: np.random.Generator, m: SceneMap, vehicles: list[Vehicle], veh, s_ego: float, v_ego: float, dens: float
+) -> None:
+    """Dense lane traffic of a highway: every neighbouring lane filled along its whole length,
+    the ego lane continued ahead of the leaders and filled behind the ego (time headways
+    0.9-2.5 s, divided by the traffic density)."""
+
+    def fill(k: int, s: float, s_end: float, v_lane: float, step: int) -> None:
+        while (s < s_end) if step > 0 else (s > s_end):
+            v = v_lane * float(rng.uniform(0.9, 1.1))
+            a = veh(k, s, v, v_lane * float(rng.uniform(1.0, 1.1)))
+            if (a.s - a.length / 2 > 0.0) and (a.s + a.length / 2 < m.streams[k].path.length):
+                vehicles.append(a)
+            headway = float(rng.uniform(0.9, 2.5)) / dens
+            s += step * (a.length + 2.0 + v * headway + float(rng.uniform(0.0, 8.0)))
+
+    lead = [a for a in vehicles if a.stream == 0]
+    v_lead = lead[-1].v if lead else v_ego
+    s_lead = max((a.s for a in lead), default=s_ego + PACIFICA.front_length + 10.0)
+    fill(0, s_lead + 25.0 + v_lead * float(rng.uniform(0.9, 2.5)), m.streams[0].path.length - 5.0, max(v_lead, 0.5), 1)
+    for k, st in enumerate(m.streams[1:], start=1):
+        if st.kind == "follow":
+            gap = 2.0 + v_ego * float(rng.uniform(0.8, 2.0)) + float(rng.uniform(0.0, 6.0))
+            fill(k, s_ego - PACIFICA.rear_length - gap - 2.6, 5.0, max(v_ego, 0.5), -1)
+        else:
+            fill(k, float(rng.uniform(3.0, 15.0)), st.path.length - 5.0, st.speed_limit, 1)
 
 
 def generate_scene(
@@ -262,7 +302,7 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
     assert path is not None and m.route is not None  # every builder sets both
     ego = EgoParams(
         idm=IDMParams(
-            a_max=float(rng.uniform(1.0, 1.8)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))
+            a_max=float(rng.uniform(1.0, 2.2)), b=2.0, s0=float(rng.uniform(1.8, 2.8)), T=float(rng.uniform(1.1, 1.6))
         ),
         a_lat=float(rng.uniform(1.6, 2.6)),
         v_cruise=m.speed_limit * float(rng.uniform(0.88, 1.0)),
@@ -273,7 +313,11 @@ def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: 
         ego.a_lat = float(rng.uniform(1.0, 1.6))
     env = speed_envelope(path, ego.v_cruise, ego.a_lat, ego.b_env)
     s_t0 = float(rng.uniform(*m.ego_s0))
-    v0 = float(np.interp(s_t0, path.s, env)) * float(rng.uniform(0.75, 1.0))
+    # a quarter of the drafts start slower than the road allows: the expert accelerates at t0
+    slow = rng.random() < 0.25
+    v0 = float(np.interp(s_t0, path.s, env)) * float(rng.uniform(0.45, 0.75) if slow else rng.uniform(0.75, 1.0))
+    if kind == "highway":
+        v0 = m.tags["flow"] * float(rng.uniform(0.5, 0.8) if slow else rng.uniform(0.8, 1.1))
     if kind == "carpark":
         v0 = float(rng.choice([0.0, rng.uniform(0.3, 1.8), rng.uniform(1.5, 3.0)]))
     drawn = _choose(rng, LEAD_MIX[kind])
@@ -389,7 +433,9 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
             max(0.0, s_now - 6.0), min(m.route.length, s_now + max(40.0, 5.0 * m.speed_limit + 15.0)), 1.0
         )
         corridor = m.route.at(s_win)[:, :2]
-        mv = [n for n in range(len(boxes)) if movable[n]]
+        # followers in the ego's own lane enter the corridor from behind; the near-test culls them
+        follow = [n < len(vehicles) and m.streams[vehicles[n].stream].kind == "follow" for n in range(len(boxes))]
+        mv = [n for n in range(len(boxes)) if movable[n] and not follow[n]]
         if mv and len(corridor):
             # only movers that come near the corridor's bounding box need the point test
             lo, hi = corridor.min(0), corridor.max(0)
@@ -471,15 +517,19 @@ def _assemble(
     centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
-    # centerline: the route from 10 m behind the ego's history start, 0.5 m vertex spacing
+    # centerline: the route from 10-60 m behind the ego's history start, sampled as converters
+    # sample it (NAVSIM baselines every 0.2-0.35 m, 0.5 m, CommonRoad densified to 0.8-1 m)
     assert m.route is not None
+    u = rng.random()
+    spacing = float(rng.uniform(0.2, 0.35)) if u < 0.35 else (0.5 if u < 0.7 else float(rng.uniform(0.8, 1.0)))
+    behind = float(rng.uniform(10.0, 60.0))
     s_start = (
-        max(0.0, ego_run["s"][0] - 10.0)
+        max(0.0, ego_run["s"][0] - behind)
         if m.ego_path is m.route
-        else max(0.0, float(m.route.project(pose[:1, :2])[0]) - 10.0)
+        else max(0.0, float(m.route.project(pose[:1, :2])[0]) - behind)
     )
     s_end = min(m.route.length, s_start + 220.0)
-    sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / 0.5)) + 1)
+    sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / spacing)) + 1)
     cl = poses_to_rel_np(m.route.at(sc), origin)
     agent_idx = np.flatnonzero(agents.keep)
     if len(agent_idx):
@@ -496,7 +546,7 @@ def _assemble(
     vel_world = (
         np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
     )
-    # + 0.0: no negative zeros, so the shards keep the bytes of generator version 2
+    # + 0.0: no negative zeros, so the shards keep their bytes across numpy versions
     agent_vel = (rotate_np(vel_world, -float(origin[2])) + 0.0).astype(np.float32)
     a_types = np.array([types[i] for i in agent_idx], np.int8)
     static = np.isin(a_types, AgentType.STATIC) | np.array(
