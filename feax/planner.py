@@ -78,6 +78,9 @@ class DiffusionPlanner(nn.Module):
             default: the paper's last K = 3 of 5 steps, step 0.05 j / K, heading scale 0.1).
         ego_velocity_scale, ego_acceleration_scale, ego_position_scale: scales of the ego-status
             features (m/s, m/s^2, m).
+        ego_acceleration_range: (low, high) m/s^2 the t0 longitudinal acceleration is clamped to
+            in the ego-status features (training and sampling alike), e.g. the generated experts'
+            range; None (default) leaves it unclamped.
     """
 
     def __init__(
@@ -100,6 +103,7 @@ class DiffusionPlanner(nn.Module):
         ego_velocity_scale: float = 10.0,
         ego_acceleration_scale: float = 3.0,
         ego_position_scale: float = 20.0,
+        ego_acceleration_range: tuple[float, float] | None = None,
     ) -> None:
         super().__init__()
         if parameterisation not in ("x0", "eps"):
@@ -134,12 +138,21 @@ class DiffusionPlanner(nn.Module):
         self.clamp_x0 = clamp_x0
         self.guidance_schedule = guidance_schedule
         self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
+        if ego_acceleration_range is not None and not float(ego_acceleration_range[0]) < float(
+            ego_acceleration_range[1]
+        ):
+            raise ValueError(f"ego_acceleration_range needs low < high, got {ego_acceleration_range}")
+        self.ego_acceleration_range = (
+            None
+            if ego_acceleration_range is None
+            else (float(ego_acceleration_range[0]), float(ego_acceleration_range[1]))
+        )
         self.horizon = NUM_POSES
 
     # ------------------------------------------------------------------------------ conditioning
     def ego_features(self, batch: SceneBatch) -> Tensor:
         """(B, 20) ego-status vector (see `feax.encoders.ego.ego_status_features`)."""
-        return ego_status_features(batch, *self.ego_scales)
+        return ego_status_features(batch, *self.ego_scales, acceleration_range=self.ego_acceleration_range)
 
     def encode(self, batch: SceneBatch) -> tuple[Tensor, Tensor | None]:
         """Scene tokens of all encoders, concatenated.

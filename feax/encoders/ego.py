@@ -16,22 +16,31 @@ def ego_status_features(
     velocity_scale: float = 10.0,
     acceleration_scale: float = 3.0,
     position_scale: float = 20.0,
+    acceleration_range: tuple[float, float] | None = None,
 ) -> Tensor:
     """The ego-status vector: [command one-hot (4), v / vs (2), a / as (2), history (4 x 3)].
 
     History xy are divided by `position_scale` (m) and headings kept in radians, so every
     feature is O(1) for ordinary driving.
 
+    Args:
+        acceleration_range: (low, high) m/s^2 the longitudinal acceleration is clamped to before
+            scaling (the training data's range: recorded accelerations are differentiated
+            positions and reach values no generated expert has); None keeps it as it is.
+
     Returns:
         (B, 20) float features.
     """
     hist = batch.ego_history.clone()  # (B, 4, 3)
     hist[..., :2] = hist[..., :2] / position_scale
+    acc = batch.ego_acceleration
+    if acceleration_range is not None:
+        acc = torch.stack([acc[:, 0].clamp(float(acceleration_range[0]), float(acceleration_range[1])), acc[:, 1]], -1)
     return torch.cat(
         [
             batch.driving_command,
             batch.ego_velocity / velocity_scale,
-            batch.ego_acceleration / acceleration_scale,
+            acc / acceleration_scale,
             hist.flatten(1),
         ],
         -1,
