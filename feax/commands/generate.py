@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -16,7 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
     parser.add_argument(
-        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v<generator version>)"
+        "--out",
+        default=None,
+        help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v<generator version>)",
     )
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
     parser.add_argument("--val", type=int, default=DEFAULT_SIZES["val"], help="validation scenes (default %(default)s)")
@@ -46,6 +49,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pictures", type=int, default=3, help="BEV pictures per scene type in the report (default %(default)s)"
     )
+    parser.add_argument(
+        "--compare",
+        default=None,
+        metavar="DIR",
+        help="a folder of (real) scene files: the report compares each report split with it (map, traffic, ego "
+        "statistics; written to report/<split>/compare.md and .json)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -58,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
     from feax.data.synthetic.manifest import SPLITS, DatasetIntegrityError  # startup
 
     out = Path(args.out).expanduser() if args.out else default_data_root()
+    if args.compare is not None and not Path(args.compare).is_dir():
+        print(f"feax generate: --compare {args.compare}: no such folder (give a folder of scene files)")
+        return 2
     sizes = {"train": args.train, "val": args.val, "test": args.test, "test-hard": args.test_hard}
     for k, v in sizes.items():
         if v < 0:
@@ -98,8 +111,20 @@ def run(args: argparse.Namespace) -> int:
         f"rejected drafts: {rej['rejected']} of {rej['drafts']} ({rej['rate_percent']:.1f} %): "
         + (", ".join(f"{k} {v}" for k, v in sorted(rej["reasons"].items())) or "none")
     )
-    if args.report:
+    real = None
+    if args.compare is not None:
+        from feax.data.scene import load_scenes  # startup
+        from feax.data.synthetic.compare import measure  # startup
+
+        real_scenes = load_scenes(args.compare)
+        if not real_scenes:
+            print(f"feax generate: --compare {args.compare}: no scene files there")
+            return 2
+        real = measure(real_scenes)
+    if args.report or real is not None:
         from feax.data.scene import read_scenes  # startup
+        from feax.data.synthetic.compare import format_comparison, gaps  # startup
+        from feax.data.synthetic.compare import measure as measure_split  # startup
         from feax.data.synthetic.report import build_report, format_report  # startup
 
         for split in [s.strip() for s in args.report_splits.split(",") if s.strip()]:
@@ -115,4 +140,23 @@ def run(args: argparse.Namespace) -> int:
             print()
             print(format_report(rep).replace("# Dataset report", f"# Dataset report: {split}"))
             print(f"(pictures and report.json in {out / 'report' / split})")
+            if real is not None:
+                syn = measure_split(scenes)
+                table = format_comparison(syn, real, (f"synthetic {split} ({len(scenes)})", f"{args.compare}"))
+                (out / "report" / split / "compare.md").write_text(table + "\n", encoding="utf-8")
+                (out / "report" / split / "compare.json").write_text(
+                    json.dumps(
+                        {"synthetic": syn, "real": real, "compare": str(args.compare), "gaps": gaps(syn, real)},
+                        indent=1,
+                    )
+                    + "\n",
+                    encoding="utf-8",
+                )
+                print()
+                print(f"# Synthetic {split} against {args.compare}")
+                print()
+                print(table)
+                print(
+                    "(gap: the real median lies outside the synthetic 5-95 % range; docs/synthetic.md says which gaps are closed and why the others stay)"
+                )
     return 0

@@ -345,14 +345,33 @@ def _cell(d: dict[str, float], how: str) -> str:
     return f"{d['median']:.3g} [{d['p5']:.3g}, {d['p95']:.3g}]"
 
 
+def is_gap(synthetic: dict[str, float], real: dict[str, float], how: str) -> bool:
+    """Whether the real set's typical value is one the synthetic set rarely shows: its median
+    outside the synthetic [p5, p95] (a share: more than 20 points apart); False when either
+    set has no value."""
+    if not synthetic.get("n") or not real.get("n"):
+        return False
+    if how == "mean":
+        return abs(synthetic["mean"] - real["mean"]) > 0.2
+    return not synthetic["p5"] <= real["median"] <= synthetic["p95"]
+
+
+def gaps(synthetic: dict, real: dict) -> list[str]:
+    """Keys of the `QUANTITIES` where `is_gap` holds."""
+    return [k for k, _, how in QUANTITIES if is_gap(synthetic.get(k, {}), real.get(k, {}), how)]
+
+
 def format_comparison(synthetic: dict, real: dict, names: tuple[str, str] = ("synthetic", "real")) -> str:
-    """Markdown: one row per quantity, median [p5, p95] (or a share) for each set."""
+    """Markdown: one row per quantity, median [p5, p95] (or a share) for each set, and "gap"
+    where `is_gap` holds (docs/synthetic.md says for each gap whether it is closed or why not)."""
     lines = [
-        f"| quantity | {names[0]} | {names[1]} |",
-        "|---|---|---|",
+        f"| quantity | {names[0]} | {names[1]} | |",
+        "|---|---|---|---|",
     ]
     for key, label, how in QUANTITIES:
-        lines.append(f"| {label} | {_cell(synthetic.get(key, {}), how)} | {_cell(real.get(key, {}), how)} |")
+        a, b = synthetic.get(key, {}), real.get(key, {})
+        flag = "gap" if is_gap(a, b, how) else ""
+        lines.append(f"| {label} | {_cell(a, how)} | {_cell(b, how)} | {flag} |")
     for key in synthetic:
         if key.startswith("curvature_"):
             a, b = synthetic[key], real.get(key, {"n": 0})
@@ -360,13 +379,13 @@ def format_comparison(synthetic: dict, real: dict, names: tuple[str, str] = ("sy
             def c(d: dict) -> str:
                 return f"{d['median']:.3g} / {d['p95']:.3g} (n {d['n']:.0f})" if d.get("n") else "-"
 
-            lines.append(f"| expert max curvature, t0 speed {key[10:]} (median / p95, 1/m) | {c(a)} | {c(b)} |")
+            lines.append(f"| expert max curvature, t0 speed {key[10:]} (median / p95, 1/m) | {c(a)} | {c(b)} | |")
     cs, cr = synthetic.get("command", {}), real.get("command", {})
     lines.append(
         "| driving command (left / straight / right / unknown) | "
         + " / ".join(f"{100 * cs.get(k, 0):.0f}" for k in ("left", "straight", "right", "unknown"))
         + " % | "
         + " / ".join(f"{100 * cr.get(k, 0):.0f}" for k in ("left", "straight", "right", "unknown"))
-        + " % |"
+        + " % | |"
     )
     return "\n".join(lines)

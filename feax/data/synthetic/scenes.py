@@ -517,12 +517,12 @@ def _assemble(
     centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
     kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
     route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
-    # centerline: the route from 10-60 m behind the ego's history start, sampled as converters
-    # sample it (NAVSIM baselines every 0.2-0.35 m, 0.5 m, CommonRoad densified to 0.8-1 m)
+    # centerline: the route from 10-100 m behind the ego's history start, sampled as converters
+    # sample it (NAVSIM baselines every 0.2-0.35 m, 0.5 m, CommonRoad densified to 0.85-1 m)
     assert m.route is not None
     u = rng.random()
-    spacing = float(rng.uniform(0.2, 0.35)) if u < 0.35 else (0.5 if u < 0.7 else float(rng.uniform(0.8, 1.0)))
-    behind = float(rng.uniform(10.0, 60.0))
+    spacing = float(rng.uniform(0.2, 0.35)) if u < 0.35 else (0.5 if u < 0.7 else float(rng.uniform(0.85, 1.0)))
+    behind = float(rng.uniform(10.0, 100.0))
     s_start = (
         max(0.0, ego_run["s"][0] - behind)
         if m.ego_path is m.route
@@ -588,7 +588,11 @@ def _assemble(
         agent_types=a_types,
         agent_velocity=agent_vel.reshape(-1, 2),
         agent_ids=ids,
-        speed_limit=float(m.speed_limit),
+        # real maps often lack the limit (NaN; PDM-Closed then assumes 15 m/s, as navsim does):
+        # some roads here lack it too, never car parks or junctions, where 15 m/s is far too fast
+        speed_limit=float("nan")
+        if d.kind in ("straight", "curve", "highway") and rng.random() < 0.15
+        else float(m.speed_limit),
     )
     scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
     info = SceneInfo(
