@@ -86,3 +86,25 @@ def test_generate_into_a_folder_with_another_seed_fails_cleanly(tmp_path, capsys
     assert main(args + ["--seed", "1"]) == 0
     assert main(args + ["--seed", "2"]) == 1
     assert "seed 1" in capsys.readouterr().out
+
+
+def test_generate_compare_prints_synthetic_against_a_scene_folder(tmp_path, capsys):
+    """--compare DIR: the report splits measured against a folder of scene files (here hand-built
+    five-lane roads, so the lane count is a gap), table printed and written next to the report."""
+    from feax.data.scene import write_shard
+    from feax.testing import straight_road_scene
+
+    real = tmp_path / "real"
+    write_shard(real / "a.npz", [straight_road_scene(f"r{i}", num_lanes=5, speed=12.0) for i in range(4)])
+    out = tmp_path / "syn"
+    args = ["generate", "--out", str(out), "--train", "0", "--val", "0", "--test", "6", "--test-hard", "0"]
+    args += ["--workers", "1", "--reference-splits", "none", "--report-splits", "test", "--pictures", "0"]
+    assert main(args + ["--compare", str(real), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert f"# Synthetic test against {real}" in text
+    row = next(line for line in text.splitlines() if line.startswith("| lanes crossed 5 m ahead"))
+    assert "| 5 [5, 5] |" in row
+    saved = json.loads((out / "report" / "test" / "compare.json").read_text())
+    assert saved["real"]["lanes_at_5m"]["median"] == 5.0 and saved["synthetic"]["lanes_at_5m"]["n"] == 6
+    assert (out / "report" / "test" / "compare.md").read_text().startswith("| quantity |")
+    assert main(args + ["--compare", str(tmp_path / "missing"), "--no-progress"]) == 2

@@ -162,3 +162,56 @@ def test_collate_without_extras():
     sc = _scenes("t", 2)
     b = collate([(s, {}) for s in sc])
     assert b.extras == {} and b.tokens == ["t-0", "t-1"]
+
+
+# ------------------------------------------------------------------------------ evaluation-only folders
+def test_a_folder_of_scene_files_is_tested_without_a_train_split(tmp_path):
+    """Scene files directly in root (no manifest, no train/): test / predict read them, nothing is
+    generated even with generate=True, stats stay None (the checkpoint carries the normaliser),
+    and fitting fails naming the missing split."""
+    sc = _scenes("real", 5)
+    write_shard(tmp_path / "a.npz", sc[:3])
+    write_shard(tmp_path / "b.npz", sc[3:])
+    (tmp_path / "a.report.json").write_text("{}")  # converter reports next to the shards are ignored
+    dm = SceneDataModule(root=str(tmp_path), generate=True, batch_size=2, shuffle=False)
+    dm.prepare_data()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "a.report.json", "b.npz"]
+    dm.setup("test")
+    assert dm.stats is None
+    tokens = [t for b in dm.test_dataloader() for t in b.tokens]
+    assert tokens == [s.token for s in sc]
+    assert [t for b in dm.predict_dataloader() for t in b.tokens] == tokens
+    with pytest.raises(FileNotFoundError, match="no train/ split"):
+        SceneDataModule(root=str(tmp_path), generate=True).setup("fit")
+
+
+def test_a_folder_with_only_a_test_split_is_tested_from_it(tmp_path):
+    sc = _scenes("t", 3)
+    write_shard(tmp_path / "test" / "shard-00000.npz", sc)
+    dm = SceneDataModule(root=str(tmp_path), generate=True, batch_size=8)
+    dm.prepare_data()
+    assert not (tmp_path / "train").exists()
+    dm.setup("test")
+    assert [t for b in dm.test_dataloader() for t in b.tokens] == [s.token for s in sc]
+
+
+def test_augmentation_applies_to_the_train_split_only_and_is_reproducible(folder):
+    from feax.data.augment import SceneAugmentation
+
+    aug = SceneAugmentation(rotation_p=1.0, offset_p=0.0, lateral_scale_p=0.0, drop_lanes_p=0.0, accel_noise_p=0.0)
+    dm = SceneDataModule(root=str(folder), generate=False, augment=aug, shuffle=False)
+    dm.setup("fit")
+    train, val = dm.dataset("train"), dm.dataset("val")
+    s0, _ = train[0]
+    s1, _ = train[0]
+    raw = train.scene(0)
+    # rotated: the expert future keeps its length but turns; a second read draws a new angle
+    assert not np.allclose(s0.expert_future, raw.expert_future)
+    assert not np.allclose(s0.expert_future, s1.expert_future)
+    np.testing.assert_allclose(
+        np.linalg.norm(s0.expert_future[:, :2], axis=1), np.linalg.norm(raw.expert_future[:, :2], axis=1), rtol=1e-5
+    )
+    assert val[0][0] is val.scene(0)  # evaluation splits are never augmented
+    again = SceneDataModule(root=str(folder), generate=False, augment=aug, shuffle=False)
+    again.setup("fit")
+    np.testing.assert_array_equal(again.dataset("train")[0][0].expert_future, s0.expert_future)

@@ -21,6 +21,14 @@ def test_ego_status_features_layout(batch):
     assert f[0, 10].item() == pytest.approx(0.0)  # heading kept in radians
 
 
+def test_acceleration_range_clamps_only_the_longitudinal_acceleration(batch):
+    batch.ego_acceleration = torch.tensor([[3.4, 1.2], [-7.0, -0.5], [0.4, 0.0]])
+    f = ego_status_features(batch, acceleration_scale=3.0, acceleration_range=(-6.0, 1.0))
+    torch.testing.assert_close(f[:, 6], torch.tensor([1.0, -6.0, 0.4]) / 3.0)
+    torch.testing.assert_close(f[:, 7], torch.tensor([1.2, -0.5, 0.0]) / 3.0)  # lateral untouched
+    torch.testing.assert_close(ego_status_features(batch)[:, 6], batch.ego_acceleration[:, 0] / 3.0)
+
+
 def test_ego_encoder_one_token(batch):
     e = EgoStatusEncoder(out_dim=16, hidden=8)
     out = e(batch)

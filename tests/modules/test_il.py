@@ -165,3 +165,24 @@ def test_ema_tracks_weights(tmp_path):
     assert all(not p.requires_grad for p in module.ema_planner.parameters())
     with pytest.raises(ValueError, match="ema_decay"):
         tiny_module(ema_decay=1.5)
+
+
+def test_evaluation_without_train_stats_keeps_the_checkpoint_normaliser(tmp_path):
+    """`feax test` on a folder of scene files (stats None): setup leaves the normaliser to the
+    checkpoint instead of failing; fitting without stats still fails early."""
+    import types
+
+    trained = tiny_module()
+    trained.planner.normalizer.set_ranges([0.0, -5.0, -1.0], [60.0, 5.0, 1.0])
+    ckpt = tmp_path / "m.ckpt"
+    torch.save({"state_dict": trained.state_dict()}, ckpt)
+    fresh = tiny_module()
+    fresh._trainer = types.SimpleNamespace(datamodule=types.SimpleNamespace(stats=None))  # type: ignore[assignment]
+    fresh.setup("test")
+    assert not bool(fresh.planner.normalizer.ready)
+    fresh.load_state_dict(torch.load(ckpt, weights_only=True)["state_dict"])
+    torch.testing.assert_close(fresh.planner.normalizer.high, torch.tensor([60.0, 5.0, 1.0]))
+    with pytest.raises(ValueError, match="no `stats`"):
+        fresh2 = tiny_module()
+        fresh2._trainer = types.SimpleNamespace(datamodule=types.SimpleNamespace(stats=None))  # type: ignore[assignment]
+        fresh2.setup("fit")

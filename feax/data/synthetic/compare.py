@@ -74,16 +74,6 @@ def strip_width(ring: np.ndarray) -> float:
     return (P / 2.0 - math.sqrt(disc)) / 2.0
 
 
-def _segments(ring: np.ndarray, min_len: float) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoints (S, 2) and unit directions (S, 2) of a closed ring's edges longer than min_len."""
-    a = ring.astype(np.float64)
-    b = np.roll(a, -1, axis=0)
-    d = b - a
-    n = np.linalg.norm(d, axis=1)
-    keep = n > min_len
-    return (0.5 * (a + b))[keep], d[keep] / n[keep, None]
-
-
 def _densify_ring(ring: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Points every `step` m along a closed ring and the unit direction of their edge."""
     a = ring.astype(np.float64)
@@ -157,7 +147,7 @@ def scene_map_statistics(scene: Scene) -> dict[str, float | list[float]]:
     if area_union and lanes:
         lane_mid, lane_dir = [], []
         for p in lanes:
-            m, d = _segments(p, 0.2)
+            m, d = _densify_ring(p, 1.0)
             lane_mid.append(m)
             lane_dir.append(d)
         lm, ld = np.concatenate(lane_mid), np.concatenate(lane_dir)
