@@ -55,3 +55,37 @@ def test_real_commonroad_config_tests_a_checkpoint_on_converted_scenes(tmp_path,
     assert not (real / "manifest.json").exists() and not (real / "stats.json").exists()
     summary = json.loads(next((tmp_path / "on-real").rglob("summary.json")).read_text())
     assert summary, "ResultsWriter wrote no summary"
+
+
+@pytest.mark.slow
+def test_planner_inputs_on_real_scenes_are_finite_wrapped_and_bounded(tmp_path):
+    """Every BEV channel and ego feature of converted real scenes (NaN speed limits, recorded
+    noise) is finite, binary channels stay binary, headings are wrapped, and the acceleration
+    clamp keeps the feature inside the configured range."""
+    pytest.importorskip("shapely")
+    import numpy as np
+    import torch
+
+    from feax.data.batch import collate_scenes
+    from feax.data.raster import RasterConfig, bev_raster
+    from feax.data.scene import load_scenes
+    from feax.encoders.ego import ego_status_features
+
+    real = tmp_path / "real"
+    assert main(["convert", "commonroad", str(FIXTURE), "--out", str(real), "--max-scenes-per-file", "6"]) == 0
+    scenes = load_scenes(real)
+    assert len(scenes) == 6 and all(np.isnan(s.speed_limit) for s in scenes)
+    rc = RasterConfig(x_min=-16.0, x_max=47.0, y_min=-31.5, y_max=31.5, resolution_m=1.0)  # configs/data/synthetic.yaml
+    bev = np.stack([bev_raster(s, rc) for s in scenes])
+    assert np.isfinite(bev).all()
+    for c, name in enumerate(rc.channels):
+        if not name.startswith("agent_v"):
+            assert set(np.unique(bev[:, c]).tolist()) <= {0.0, 1.0}, name
+    assert bev[:, rc.channels.index("drivable")].mean() > 0.1 and bev[:, rc.channels.index("agents")].max() == 1.0
+    for s in scenes:
+        for h in (s.centerline[:, 2], s.expert_future[:, 2], s.agent_boxes[..., 2][s.agent_valid]):
+            assert ((h >= -np.pi) & (h < np.pi)).all()
+    batch = collate_scenes(scenes)
+    assert torch.isfinite(batch.speed_limit).sum() == 0  # NaN travels in the batch, no planner input reads it
+    f = ego_status_features(batch, acceleration_range=(-6.0, 1.0))
+    assert torch.isfinite(f).all() and (f[:, 6] * 3.0 <= 1.0 + 1e-6).all() and (f[:, 6] * 3.0 >= -6.0 - 1e-6).all()
