@@ -2,7 +2,8 @@
 
 FeaXDrive section 4.2 (`shared/specs/feaxdrive.md` section 4). The curvature regulariser, the
 GRPO feasibility reward / comfort check and the violation metrics all call
-:func:`curvature_profile`; nothing else in feax computes curvature.
+:func:`curvature_profile`; nothing else in feax computes curvature. Metrics and reports use its
+float64 default; the training loss chooses its dtype explicitly.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ A_LAT_MAX = 6.0  # m/s^2
 EPS_V = 1e-6  # m^2/s^2
 EPS_ARC = 1e-6  # m, minimum arc-length increment
 EPS_KAPPA = 1e-6  # stabiliser of the curvature denominator
+METRIC_DTYPE = torch.float64  # the authors' metric precision; every metric / report path uses it
+PHYSICAL_MIN_SPEED_MPS = 0.5  # the physical rate ignores points slower than this
 
 
 @dataclass
 class CurvatureProfile:
-    """Per-point curvature, speed and adaptive bound of a batch of trajectories (fp32 or fp64).
+    """Per-point curvature, speed and adaptive bound of a batch of trajectories (fp64 or fp32).
 
     Attributes:
         kappa: (..., H) signed curvature, 1/m (0 at the two end points of the profile).
@@ -49,6 +52,16 @@ class CurvatureProfile:
     def max_abs_kappa(self) -> Tensor:
         """(...) largest |kappa| over the profile, 1/m."""
         return self.kappa.abs().amax(-1)
+
+    def violates(self, min_speed_mps: float = 0.0) -> Tensor:
+        """(...) bool: some point at least `min_speed_mps` fast has |kappa_i| > bound_i.
+
+        0 (default) is the paper's definition (`violation`); PHYSICAL_MIN_SPEED_MPS (0.5 m/s)
+        gives the physical rate, which ignores the millimetre jitter of a near-standing plan.
+        """
+        if min_speed_mps <= 0:
+            return self.violation
+        return ((self.kappa.abs() > self.bound) & (self.speed >= min_speed_mps)).any(-1)
 
 
 def adaptive_bound(
@@ -115,17 +128,26 @@ def curvature_profile(
     eps_v: float = EPS_V,
     eps_arc: float = EPS_ARC,
     eps_kappa: float = EPS_KAPPA,
+    dtype: torch.dtype | str = METRIC_DTYPE,
 ) -> CurvatureProfile:
     """Curvature of planned (or simulated) positions, with per-point speed and adaptive bound.
 
-    Steps (feaxdrive.md section 4): optional t0 pose prepended; binomial smoothing with
-    replicate padding; arc-length increments dl = max(|dP|, eps_arc) on the smoothed points;
-    variable-step central differences of x(l), y(l) at interior points; kappa = (x'y'' - y'x'')
-    / max(x'^2 + y'^2, eps_kappa)^1.5, 0 at the end points; speed v_i = mean of the two adjacent
-    increments / dt, 0 at the end points; bound min(kappa_geo, a_lat_max / (v^2 + eps_v)).
+    Steps (feaxdrive.md section 4, the authors' code): optional t0 pose prepended; binomial
+    smoothing with replicate padding; arc-length increments dl = max(|dP|, eps_arc) on the
+    smoothed points; at each interior point, with h1 = dl_{i-1} and h2 = dl_i, the chord first
+    derivative p' = (P_{i+1} - P_{i-1}) / max(h1 + h2, eps_arc) and the second derivative
+    p'' = 2 ((P_{i+1} - P_i) / h2 - (P_i - P_{i-1}) / h1) / max(h1 + h2, eps_arc);
+    kappa = (x'y'' - y'x'') / max(x'^2 + y'^2, eps_kappa)^1.5, 0 at the end points; speed
+    v_i = (h1 + h2) / (2 dt), 0 at the end points; bound min(kappa_geo, a_lat_max / (v^2 + eps_v)).
 
-    Computed in fp32 with autocast disabled (fp64 input stays fp64). Gradients are finite for
-    degenerate input (coincident points, a stationary trajectory).
+    The chord keeps |p'| <= 1 and stays well-conditioned where a neighbour coincides with the
+    point (a stop): p' and p'' are then parallel and kappa is 0. (The second-order three-point
+    derivative vanishes there, its denominator clamps and rounding noise becomes a huge kappa.)
+
+    Computed in `dtype` with autocast disabled: float64 by default, the precision the authors'
+    metric uses, so every metric and report caller gets the same flags whatever the input dtype.
+    The training loss passes its own dtype explicitly (`AdaptiveCurvatureRegulariser.dtype`).
+    Gradients are finite for degenerate input (coincident points, a stationary trajectory).
 
     Args:
         xy: (..., H, 2) positions in metres (extra trailing pose dims, e.g. heading, are
@@ -138,20 +160,21 @@ def curvature_profile(
         kappa_geo: geometric curvature bound, 1/m.
         a_lat_max: lateral-acceleration limit, m/s^2.
         eps_v: speed stabiliser of the dynamic bound, m^2/s^2.
-        eps_arc: minimum arc-length increment, m.
+        eps_arc: minimum arc-length increment (and chord length), m.
         eps_kappa: stabiliser of the curvature denominator.
+        dtype: computation dtype, torch.float64 / torch.float32 or "float64" / "float32".
 
     Returns:
-        CurvatureProfile with (..., H) kappa / speed / bound / lateral_acceleration and (...)
-        violation.
+        CurvatureProfile with (..., H) kappa / speed / bound / lateral_acceleration in `dtype`
+        and (...) violation.
     """
     if xy.shape[-1] < 2:
         raise ValueError(f"curvature_profile expects (..., H, 2) positions, got shape {tuple(xy.shape)}")
     if dt <= 0:
         raise ValueError(f"dt must be positive, got {dt}")
+    dtype = resolve_dtype(dtype)
     with torch.autocast(device_type=xy.device.type, enabled=False):
-        # fp32 at least (fp16 / bf16 inputs are promoted), fp64 kept
-        p = xy[..., :2].double() if xy.dtype == torch.float64 else xy[..., :2].float()
+        p = xy[..., :2].to(dtype)
         if include_current_pose:
             origin = torch.zeros_like(p[..., :1, :])
             p = torch.cat([origin, p], -2)
@@ -168,12 +191,10 @@ def curvature_profile(
         # max(|d|, eps) as sqrt(max(|d|^2, eps^2)): no NaN gradient at |d| = 0
         dl = torch.sqrt(torch.clamp((d * d).sum(-1), min=eps_arc * eps_arc))  # (..., n-1)
         h1, h2 = dl[..., :-1], dl[..., 1:]  # (..., n-2): steps before / after interior point i
-        fm, f0, fp = ps[..., :-2, :], ps[..., 1:-1, :], ps[..., 2:, :]  # (..., n-2, 2)
-        a, b = h1.unsqueeze(-1), h2.unsqueeze(-1)
-        denom = a * b * (a + b)
-        # second-order accurate non-uniform central differences
-        d1 = (a * a * fp - b * b * fm + (b * b - a * a) * f0) / denom
-        d2 = 2.0 * (a * fp - (a + b) * f0 + b * fm) / denom
+        back, ahead = d[..., :-1, :], d[..., 1:, :]  # P_i - P_{i-1}, P_{i+1} - P_i
+        span = torch.clamp(h1 + h2, min=eps_arc).unsqueeze(-1)
+        d1 = (back + ahead) / span  # the chord (P_{i+1} - P_{i-1}) / (h1 + h2)
+        d2 = 2.0 * (ahead / h2.unsqueeze(-1) - back / h1.unsqueeze(-1)) / span
         num = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
         speed_sq = torch.clamp((d1 * d1).sum(-1), min=eps_kappa)
         k_int = num / (speed_sq * torch.sqrt(speed_sq))
@@ -185,6 +206,19 @@ def curvature_profile(
         lat = speed * speed * kappa.abs()
         prof = CurvatureProfile(kappa, speed, bound, lat, (kappa.abs() > bound).any(-1))
         return _drop_first(prof) if include_current_pose else prof
+
+
+def resolve_dtype(dtype: torch.dtype | str) -> torch.dtype:
+    """torch.float32 / torch.float64 from a dtype or its name ("float32", "float64", "fp32", "fp64").
+
+    Raises:
+        ValueError: for any other dtype (half precision is no curvature precision).
+    """
+    if isinstance(dtype, str):
+        dtype = {"float32": torch.float32, "fp32": torch.float32, "float64": torch.float64, "fp64": torch.float64}.get(dtype, dtype)
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"curvature dtype must be float32 or float64, got {dtype!r}")
+    return dtype  # type: ignore[return-value]
 
 
 def _drop_first(p: CurvatureProfile) -> CurvatureProfile:

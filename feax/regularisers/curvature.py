@@ -2,12 +2,13 @@
 
 FeaXDrive section 4.2 (`shared/specs/feaxdrive.md` section 4, step 7): L_cur = mean_i
 relu(|kappa_i| - kappa_adp_i)^2, plus the official code's lateral-acceleration hinge
-mean_i relu(v_i^2 |kappa_i| - a_lat_max)^2, on the de-normalised clamped x0_hat, in fp32.
+mean_i relu(v_i^2 |kappa_i| - a_lat_max)^2, on the de-normalised clamped x0_hat, with the one
+estimator of feax (the chord first derivative) in an explicitly chosen dtype.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Literal, Sequence
 
 import torch
 from torch import Tensor
@@ -35,6 +36,13 @@ class AdaptiveCurvatureRegulariser(Regulariser):
             with many stops the paper form can dominate the x0 loss (see docs/planner.md).
         max_excess: cap of the per-point curvature excess (1/m) and lateral-acceleration
             excess (m/s^2) before squaring; None (default) is the paper's form.
+        dtype: precision of the curvature computation, "float32" (default) or "float64" (the
+            metric's precision). Positions arrive in fp32 from the planner either way.
+        straight_through_bf16: round the de-normalised positions to bfloat16 before the
+            estimator, with a straight-through (identity) gradient. This is the precision the
+            authors' loss sees under bf16-mixed training: near-ego positions land on a grid of
+            a few centimetres, so an accurate standstill prediction becomes exactly coincident
+            points, whose curvature and gradient are 0. Off by default (the exact positions).
     """
 
     def __init__(
@@ -49,6 +57,8 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         dt: float = POSE_DT,
         min_speed_mps: float = 0.0,
         max_excess: float | None = None,
+        dtype: Literal["float32", "float64"] = "float32",
+        straight_through_bf16: bool = False,
     ) -> None:
         super().__init__(weight)
         self.kappa_geo = float(kappa_geo)
@@ -60,6 +70,10 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         self.dt = float(dt)
         self.min_speed_mps = float(min_speed_mps)
         self.max_excess = None if max_excess is None else float(max_excess)
+        if dtype not in ("float32", "float64"):
+            raise ValueError(f"AdaptiveCurvatureRegulariser dtype must be 'float32' or 'float64', got {dtype!r}")
+        self.dtype = dtype
+        self.straight_through_bf16 = bool(straight_through_bf16)
 
     def forward(self, x0: Tensor, batch: SceneBatch | None = None) -> Tensor:
         """Unweighted L_cur averaged over the batch.
@@ -71,17 +85,22 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         Returns:
             () fp32 scalar.
         """
+        xy = x0[..., :2]
+        if self.straight_through_bf16:
+            # forward: the bf16-rounded positions; backward: the identity
+            xy = xy + (xy.to(torch.bfloat16).to(xy.dtype) - xy).detach()
         profile = curvature_profile(
-            x0,
+            xy,
             dt=self.dt,
             smoothing=self.smoothing,
             include_current_pose=self.include_current_pose,
             kappa_geo=self.kappa_geo,
             a_lat_max=self.a_lat_max,
             eps_v=self.eps_v,
+            dtype=self.dtype,
         )
         if self.min_speed_mps <= 0 and self.max_excess is None:
-            return curvature_loss(profile, self.a_lat_max, self.lateral_acceleration_term).mean()
+            return curvature_loss(profile, self.a_lat_max, self.lateral_acceleration_term).mean().float()
         keep = (profile.speed >= self.min_speed_mps).to(profile.excess.dtype)
         excess = profile.excess
         lat = torch.relu(profile.lateral_acceleration - self.a_lat_max)
@@ -90,4 +109,4 @@ class AdaptiveCurvatureRegulariser(Regulariser):
         loss = (keep * excess**2).mean(-1)
         if self.lateral_acceleration_term:
             loss = loss + (keep * lat**2).mean(-1)
-        return loss.mean()
+        return loss.mean().float()
