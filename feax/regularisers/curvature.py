@@ -38,11 +38,14 @@ class AdaptiveCurvatureRegulariser(Regulariser):
             excess (m/s^2) before squaring; None (default) is the paper's form.
         dtype: precision of the curvature computation, "float32" (default) or "float64" (the
             metric's precision). Positions arrive in fp32 from the planner either way.
-        straight_through_bf16: round the de-normalised positions to bfloat16 before the
-            estimator, with a straight-through (identity) gradient. This is the precision the
-            authors' loss sees under bf16-mixed training: near-ego positions land on a grid of
-            a few centimetres, so an accurate standstill prediction becomes exactly coincident
-            points, whose curvature and gradient are 0. Off by default (the exact positions).
+        straight_through_bf16: the authors' precision path. Their loss sees the bf16 decoder
+            output of bf16-mixed training, de-normalised: the *normalised* x0 on the bf16 grid
+            (about 0.13 m near the ego for NAVSIM's x range), where an accurate standstill
+            prediction becomes exactly coincident points, whose curvature and gradient are 0.
+            With this option the positions are normalised with the planner's normaliser
+            (bound by `bind_normalizer`; `DiffusionPlanner` does it), rounded to bf16,
+            de-normalised, and the gradient passes straight through (identity). Off by
+            default (the exact fp32 positions).
     """
 
     def __init__(
@@ -74,21 +77,43 @@ class AdaptiveCurvatureRegulariser(Regulariser):
             raise ValueError(f"AdaptiveCurvatureRegulariser dtype must be 'float32' or 'float64', got {dtype!r}")
         self.dtype = dtype
         self.straight_through_bf16 = bool(straight_through_bf16)
+        self._normalizer: object | None = None
+
+    def bind_normalizer(self, normalizer: object) -> None:
+        """Give the regulariser the planner's `TrajectoryNormalizer` (for `straight_through_bf16`).
+
+        Held as a plain reference, not a submodule, so the state dict is unchanged.
+        """
+        object.__setattr__(self, "_normalizer", normalizer)
+
+    def bf16_positions(self, x0: Tensor) -> Tensor:
+        """(..., H, 3) poses in metres -> the same with xy on the normalised bf16 grid (straight-through).
+
+        Raises:
+            RuntimeError: no normaliser bound.
+        """
+        norm = self._normalizer
+        if norm is None:
+            raise RuntimeError(
+                "AdaptiveCurvatureRegulariser(straight_through_bf16=true) needs the planner's normaliser: "
+                "use it inside DiffusionPlanner, or call bind_normalizer(normalizer) first"
+            )
+        rounded = norm.denormalize(norm.normalize(x0.float()).to(torch.bfloat16).float()).to(x0.dtype)  # type: ignore[attr-defined]
+        # forward: the rounded poses; backward: the identity
+        return x0 + (rounded - x0).detach()
 
     def forward(self, x0: Tensor, batch: SceneBatch | None = None) -> Tensor:
         """Unweighted L_cur averaged over the batch.
 
         Args:
-            x0: (B, H, 3) (or (..., H, >=2)) predicted poses, metres / radians.
+            x0: (B, H, 3) (or (..., H, >=2); (..., H, 3) with straight_through_bf16) predicted
+                poses, metres / radians.
             batch: unused (the bound depends on the trajectory's own speed).
 
         Returns:
             () fp32 scalar.
         """
-        xy = x0[..., :2]
-        if self.straight_through_bf16:
-            # forward: the bf16-rounded positions; backward: the identity
-            xy = xy + (xy.to(torch.bfloat16).to(xy.dtype) - xy).detach()
+        xy = (self.bf16_positions(x0) if self.straight_through_bf16 else x0)[..., :2]
         profile = curvature_profile(
             xy,
             dt=self.dt,

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from feax.geometry.curvature import PHYSICAL_MIN_SPEED_MPS, curvature_loss, curvature_profile
+from feax.data.normalizer import TrajectoryNormalizer
 from feax.regularisers import AdaptiveCurvatureRegulariser
 
 TOL = dict(rtol=1e-9, atol=1e-9)
@@ -194,13 +195,40 @@ def test_the_paper_regulariser_of_a_stop_and_go_expert_is_small():
         assert jittered < 1e-3, jittered
 
 
-def test_straight_through_bf16_rounds_the_forward_and_passes_the_gradient_through():
-    xy = _stop_and_go_batch(0.03)[:4] * 7.3  # spread positions over several bf16 binades
+def test_straight_through_bf16_rounds_on_the_normalised_grid_and_passes_the_gradient_through():
+    norm = TrajectoryNormalizer("navsim")  # x in [-1.57, 65.17] m: near the ego the bf16 grid is ~0.13 m
+    poses = torch.cat([_stop_and_go_batch(0.03)[:4] * 7.3, torch.zeros(4, 8, 1)], -1)
     reg = AdaptiveCurvatureRegulariser(straight_through_bf16=True)
-    x = xy.clone().requires_grad_(True)
+    with pytest.raises(RuntimeError, match="normaliser"):
+        reg(poses)
+    reg.bind_normalizer(norm)
+    assert set(reg.state_dict()) == set()  # a reference, not a submodule
+    x = poses.clone().requires_grad_(True)
     reg(x).backward()
-    rounded = xy.to(torch.bfloat16).float().requires_grad_(True)
-    ref = AdaptiveCurvatureRegulariser()(rounded)
+    # independent: the normalised value rounded to bf16 (8 significant bits), mapped back to metres
+    low, high = np.array([-1.57, -19.68, -1.67]), np.array([65.17, 22.32, 1.86])
+    n = 2 * (poses.double().numpy() - low) / (high - low) - 1
+    mant, expo = np.frexp(n)
+    n_bf16 = np.ldexp(np.round(mant * 256) / 256, expo)  # ties are rare and would round to even
+    rounded = torch.tensor((n_bf16 + 1) / 2 * (high - low) + low, dtype=torch.float32)
+    torch.testing.assert_close(reg.bf16_positions(poses), rounded, rtol=0, atol=2e-5)
+    r = rounded.clone().requires_grad_(True)
+    ref = AdaptiveCurvatureRegulariser()(r)
     ref.backward()
-    assert reg(xy).item() == ref.item()
-    torch.testing.assert_close(x.grad, rounded.grad)
+    assert reg(poses).item() == pytest.approx(ref.item(), rel=1e-4)
+    torch.testing.assert_close(x.grad, r.grad, rtol=1e-3, atol=1e-6)
+
+
+def test_a_standstill_jittered_below_the_grid_costs_nothing_on_the_bf16_path():
+    norm = TrajectoryNormalizer("navsim")
+    rng = np.random.default_rng(5)
+    # standing 3 m ahead of the t0 pose with 2 mm jitter: on the exact path a huge loss
+    poses = torch.tensor(np.concatenate([3.0 + rng.normal(0, 0.002, (16, 8, 1)), rng.normal(0, 0.002, (16, 8, 1)), np.zeros((16, 8, 1))], -1), dtype=torch.float32)
+    exact = AdaptiveCurvatureRegulariser()(poses).item()
+    reg = AdaptiveCurvatureRegulariser(straight_through_bf16=True)
+    reg.bind_normalizer(norm)
+    assert exact > 1e3
+    x = poses.clone().requires_grad_(True)
+    loss = reg(x)
+    loss.backward()
+    assert loss.item() == 0.0 and x.grad.abs().max().item() == 0.0
