@@ -114,12 +114,13 @@ def test_batched_over_leading_dims_matches_single_calls():
             assert batched.violation[i, j] == single.violation
 
 
-def test_accepts_poses_with_heading_and_runs_in_fp32_under_autocast():
+def test_accepts_poses_with_heading_and_runs_in_fp64_under_autocast():
     xy = circle(30.0, 5.0).float()
     poses = torch.cat([xy, torch.zeros(8, 1)], -1).to(torch.bfloat16)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         p = curvature_profile(poses)
-    assert p.kappa.dtype == torch.float32
+        p32 = curvature_profile(poses, dtype="float32")
+    assert p.kappa.dtype == torch.float64 and p32.kappa.dtype == torch.float32
     np.testing.assert_allclose(p.kappa[3:5].numpy(), 1 / 30.0, rtol=0.05)  # bf16 input rounding
 
 

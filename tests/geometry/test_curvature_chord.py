@@ -3,20 +3,23 @@
 The reference below is written from the spec text, point by point, in float64 loops; it shares
 no code with `feax.geometry.curvature`.
 """
+
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from feax.geometry.curvature import PHYSICAL_MIN_SPEED_MPS, curvature_loss, curvature_profile
 from feax.data.normalizer import TrajectoryNormalizer
+from feax.geometry.curvature import PHYSICAL_MIN_SPEED_MPS, curvature_loss, curvature_profile
 from feax.regularisers import AdaptiveCurvatureRegulariser
 
 TOL = dict(rtol=1e-9, atol=1e-9)
 
 
-def spec_reference(xy, dt=0.5, kernel=(1, 4, 6, 4, 1), include_current_pose=False, eps=1e-6, kgeo=0.166, alat=6.0, eps_v=1e-6):
+def spec_reference(
+    xy, dt=0.5, kernel=(1, 4, 6, 4, 1), include_current_pose=False, eps=1e-6, kgeo=0.166, alat=6.0, eps_v=1e-6
+):
     """Steps 1-6 of feaxdrive.md section 4, as plain float64 loops.
 
     Returns (kappa, speed, bound) with one entry per input point.
@@ -143,7 +146,10 @@ def test_chord_on_a_circle_equals_its_closed_form():
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_coincident_neighbours_give_zero_curvature_and_finite_gradients(dtype):
     # a stop in the middle: points 2-4 coincide, so points 2 and 4 each have one coincident neighbour
-    xy = torch.tensor([[0.0, 0.0], [1.5, 0.1], [2.5, 0.3], [2.5, 0.3], [2.5, 0.3], [3.5, 0.6], [5.0, 1.2], [7.0, 2.1]], dtype=torch.float64)
+    xy = torch.tensor(
+        [[0.0, 0.0], [1.5, 0.1], [2.5, 0.3], [2.5, 0.3], [2.5, 0.3], [3.5, 0.6], [5.0, 1.2], [7.0, 2.1]],
+        dtype=torch.float64,
+    )
     xy.requires_grad_(True)
     p = curvature_profile(xy, smoothing=None, dtype=dtype)
     # exactly 0 in exact arithmetic (p' and p'' are parallel); rounding noise relative to 1 / h
@@ -223,7 +229,12 @@ def test_a_standstill_jittered_below_the_grid_costs_nothing_on_the_bf16_path():
     norm = TrajectoryNormalizer("navsim")
     rng = np.random.default_rng(5)
     # standing 3 m ahead of the t0 pose with 2 mm jitter: on the exact path a huge loss
-    poses = torch.tensor(np.concatenate([3.0 + rng.normal(0, 0.002, (16, 8, 1)), rng.normal(0, 0.002, (16, 8, 1)), np.zeros((16, 8, 1))], -1), dtype=torch.float32)
+    poses = torch.tensor(
+        np.concatenate(
+            [3.0 + rng.normal(0, 0.002, (16, 8, 1)), rng.normal(0, 0.002, (16, 8, 1)), np.zeros((16, 8, 1))], -1
+        ),
+        dtype=torch.float32,
+    )
     exact = AdaptiveCurvatureRegulariser()(poses).item()
     reg = AdaptiveCurvatureRegulariser(straight_through_bf16=True)
     reg.bind_normalizer(norm)

@@ -50,7 +50,8 @@ def test_curvature_reward_graded():
     prof = curvature_profile(traj[0, :, :, :2])
     ratio = (prof.kappa.abs() / prof.bound).amax(-1)
     expect = torch.where(prof.violation, (2.0 - ratio).clamp(0, 1), torch.ones_like(ratio))
-    torch.testing.assert_close(r, expect)
+    assert r.dtype == traj.dtype  # the estimator runs in float64; the reward keeps the plans' dtype
+    torch.testing.assert_close(r, expect.to(r.dtype))
     assert r[0] == 1.0 and 1.0 > r[1] > r[2] >= r[3] >= 0.0
     assert rew.diagnostics["violation"][0].tolist() == [0.0, 1.0, 1.0, 1.0]
 

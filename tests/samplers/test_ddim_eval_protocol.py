@@ -1,4 +1,5 @@
 """DDIM per-call sigma floor and noise clip: the authors' evaluation protocol next to the GRPO policy."""
+
 import numpy as np
 import pytest
 import torch
