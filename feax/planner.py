@@ -131,6 +131,8 @@ class DiffusionPlanner(nn.Module):
         self.schedule = NoiseSchedule(schedule, num_train_timesteps)
         self.inference_timesteps = ts
         self.normalizer = TrajectoryNormalizer(normalization, x_range, y_range, heading_range)
+        for reg in self.regularisers:
+            reg.bind_normalizer(self.normalizer)  # e.g. the curvature regulariser's bf16 path
         self.clamp_x0 = clamp_x0
         self.guidance_schedule = guidance_schedule
         self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
@@ -212,20 +214,28 @@ class DiffusionPlanner(nn.Module):
         return x.clamp(-1.0, 1.0) if self.clamp_x0 else x
 
     # ------------------------------------------------------------------------------ sampling
-    def initial_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0) -> Tensor:
-        """x_T drawn per scene from a generator seeded by (seed, scene token).
+    def initial_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0, *, steps: bool = False):
+        """x_T (and, with `steps`, the noise of every stochastic step) drawn per scene from a
+        generator seeded by (seed, scene token).
 
         The noise of a scene depends only on its token and `seed`, not on its batch or process, so
-        evaluation gives the same samples however the data is batched or sharded.
+        evaluation gives the same samples however the data is batched or sharded, for a
+        deterministic and for a stochastic sampler alike. x_T is drawn first, so it is the same
+        with and without `steps`.
 
         Returns:
-            (B, G, H, 3) standard normal noise on the batch's device.
+            (B, G, H, 3) standard normal x_T on the batch's device; with `steps`, also the
+            (B, G, K, H, 3) step noise of the K inference steps.
         """
-        out = []
+        K = len(self.inference_timesteps)
+        xs, ns = [], []
         for tok in batch.tokens:
             g = torch.Generator().manual_seed((zlib.crc32(tok.encode()) * 1_000_003 + int(seed)) % (2**63))
-            out.append(torch.randn(num_samples, self.horizon, 3, generator=g))
-        return torch.stack(out).to(batch.device)
+            xs.append(torch.randn(num_samples, self.horizon, 3, generator=g))
+            if steps:
+                ns.append(torch.randn(num_samples, K, self.horizon, 3, generator=g))
+        x_T = torch.stack(xs).to(batch.device)
+        return (x_T, torch.stack(ns).to(batch.device)) if steps else x_T
 
     def _loop(
         self,
@@ -238,9 +248,17 @@ class DiffusionPlanner(nn.Module):
         guide: bool,
         chain: Tensor | None = None,
         record: bool = False,
+        step_noise: Tensor | None = None,
+        sigma_min: float | None = None,
+        noise_clip: float | None = None,
     ) -> dict[str, Tensor]:
         """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
         B, G = batch.batch_size, num_samples
+        K = len(self.inference_timesteps)
+        if step_noise is not None and step_noise.shape != (B, G, K, self.horizon, 3):
+            raise ValueError(f"step_noise must have shape {(B, G, K, self.horizon, 3)}, got {tuple(step_noise.shape)}")
+        # per-call sampler settings, passed only when set (samplers without them keep working)
+        overrides = {k: v for k, v in (("sigma_min", sigma_min), ("noise_clip", noise_clip)) if v is not None}
         dev = batch.device
         tokens, mask = self.encode(batch)
         ego = self.ego_features(batch)
@@ -270,7 +288,10 @@ class DiffusionPlanner(nn.Module):
             if context is not None and j is not None:
                 x0 = x0 + self.guidance_delta(x0, context, j)
             prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
-            step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev)
+            noise_k = (
+                None if step_noise is None else step_noise[:, :, k].reshape(B * G, self.horizon, 3).to(dev, x.dtype)
+            )
+            step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev, noise=noise_k, **overrides)
             x = step.prev
             if record or chain is not None:
                 states.append(x)
@@ -313,16 +334,24 @@ class DiffusionPlanner(nn.Module):
         noise: Tensor | None = None,
         eta: float | None = None,
         guidance: bool = True,
+        step_noise: Tensor | None = None,
+        sigma_min: float | None = None,
+        noise_clip: float | None = None,
     ) -> Tensor:
         """Plan trajectories.
 
         Args:
             batch: B scenes.
             num_samples: G samples per scene.
-            generator: source of x_T (when `noise` is None) and of stochastic steps.
+            generator: source of x_T (when `noise` is None) and of stochastic steps (when
+                `step_noise` is None).
             noise: (B, G, H, 3) explicit x_T (e.g. `initial_noise`).
             eta: sampler stochasticity override (DDIM: 0 deterministic).
             guidance: apply the guidance operators on the steps `guidance_schedule` selects.
+            step_noise: (B, G, K, H, 3) explicit standard normal noise of the K stochastic steps
+                (e.g. `initial_noise(..., steps=True)`); ignored by deterministic steps.
+            sigma_min, noise_clip: per-call sigma floor and noise clip of stochastic steps
+                (`DDIMSampler.step`; None: the sampler's own). The authors evaluate with 1e-4 / 1.
 
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
@@ -334,9 +363,30 @@ class DiffusionPlanner(nn.Module):
             with torch.inference_mode(False):
                 batch = _ordinary_copy(batch)
                 noise = None if noise is None else noise.clone()
-                final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=True)["final"]
+                step_noise = None if step_noise is None else step_noise.clone()
+                final = self._loop(
+                    batch,
+                    num_samples,
+                    noise=noise,
+                    generator=generator,
+                    eta=eta,
+                    guide=True,
+                    step_noise=step_noise,
+                    sigma_min=sigma_min,
+                    noise_clip=noise_clip,
+                )["final"]
                 return self.normalizer.denormalize(self._clamp(final))
-        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guide)["final"]
+        final = self._loop(
+            batch,
+            num_samples,
+            noise=noise,
+            generator=generator,
+            eta=eta,
+            guide=guide,
+            step_noise=step_noise,
+            sigma_min=sigma_min,
+            noise_clip=noise_clip,
+        )["final"]
         return self.normalizer.denormalize(self._clamp(final))
 
     @torch.no_grad()

@@ -1,9 +1,15 @@
 """`feax feasibility`: the trajectory-space feasibility report of any planner's proposals.
 
-One CSV row per (scene, proposal): ``token, proposal, max_abs_curvature, curvature_violation,
-drivable_violation, min_corner_sdf_m``. Curvature comes from the shared estimator with its
-default settings on the 8 planned poses; the drivable violation from the exact polygon test
-of the 8 footprints; the minimum corner distance from the drivable SDF (paper window, 0.2 m).
+One CSV row per (scene, proposal): ``token, proposal, bucket, max_abs_curvature,
+curvature_violation, curvature_violation_physical, expert_curvature_violation,
+expert_curvature_violation_physical, drivable_violation, min_corner_sdf_m``. Curvature comes
+from the shared estimator with its default settings (float64) on the 8 planned poses: the
+faithful flag (any point, the paper's definition) and the physical one (points slower than
+0.5 m/s ignored), and the same two for the scene's expert; the drivable violation from the
+exact polygon test of the 8 footprints; the minimum corner distance from the drivable SDF
+(paper window, 0.2 m). The bucket is standstill (the expert moves < 0.5 m in 4 s), else the t0
+speed bucket (0-2 / >= 2 m/s); the command prints the four numbers per bucket
+(`feax.metrics.functional` defines each).
 """
 
 from __future__ import annotations
@@ -15,7 +21,18 @@ from pathlib import Path
 from feax.io import atomic_open
 
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
-COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m")
+COLUMNS = (
+    "token",
+    "proposal",
+    "bucket",
+    "max_abs_curvature",
+    "curvature_violation",
+    "curvature_violation_physical",
+    "expert_curvature_violation",
+    "expert_curvature_violation_physical",
+    "drivable_violation",
+    "min_corner_sdf_m",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +59,7 @@ def read_proposals(path: Path):
 
 
 def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
-    """Report rows for scenes[i] with proposals trajectories[i] ((S, K, H, 3) array)."""
+    """Report rows (:data:`COLUMNS` order) for scenes[i] with proposals trajectories[i] ((S, K, H, 3) array)."""
     import numpy as np  # startup
     import torch  # startup
 
@@ -54,26 +71,45 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
         drivable_sdf_batch,
         sample_grid_per_item,  # startup
     )
-    from feax.metrics.violations import drivable_violation  # startup
+    from feax.metrics.functional import (  # startup
+        curvature_flags,
+        drivable_violation,
+        feasibility_bucket,
+        feasibility_bucket_labels,
+    )
 
+    labels = feasibility_bucket_labels()
     rows = []
     for start in range(0, len(scenes), batch_size):
         chunk = scenes[start : start + batch_size]
         batch = collate_scenes(chunk)
         traj = torch.from_numpy(np.ascontiguousarray(trajectories[start : start + len(chunk)]))  # (b, K, H, 3)
         b, K, H, _ = traj.shape
-        prof = curvature_profile(traj)
+        kmax = curvature_profile(traj).max_abs_kappa
+        faithful, physical = curvature_flags(traj)
+        exp_faithful, exp_physical = curvature_flags(batch.expert_future)
+        bucket = feasibility_bucket(batch)
         drv = drivable_violation(traj, batch)
         corners = ego_footprint(traj).reshape(b * K, H * 4, 2)
         index = torch.arange(b).repeat_interleave(K)
         sdf = (
             sample_grid_per_item(drivable_sdf_batch(batch, SDF_WINDOW), corners, index, SDF_WINDOW).amin(-1).view(b, K)
         )
-        kmax = prof.max_abs_kappa
         for i, scene in enumerate(chunk):
             for k in range(K):
                 rows.append(
-                    (scene.token, k, float(kmax[i, k]), int(prof.violation[i, k]), int(drv[i, k]), float(sdf[i, k]))
+                    (
+                        scene.token,
+                        k,
+                        labels[int(bucket[i])],
+                        float(kmax[i, k]),
+                        int(faithful[i, k]),
+                        int(physical[i, k]),
+                        int(exp_faithful[i]),
+                        int(exp_physical[i]),
+                        int(drv[i, k]),
+                        float(sdf[i, k]),
+                    )
                 )
     return rows
 
@@ -84,7 +120,20 @@ def write_csv(path: Path, rows: list[tuple]) -> None:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         for r in rows:
-            w.writerow([r[0], r[1], f"{r[2]:.6g}", r[3], r[4], f"{r[5]:.4f}"])
+            w.writerow([r[0], r[1], r[2], f"{r[3]:.6g}", *r[4:9], f"{r[9]:.4f}"])
+
+
+def bucket_summary(rows: list[tuple]) -> list[tuple[str, int, float, float, float, float]]:
+    """(bucket, proposals, faithful %, physical %, expert %, drivable %) per bucket, then "all"."""
+    from feax.metrics.functional import feasibility_bucket_labels  # startup
+
+    out = []
+    for name in [*feasibility_bucket_labels(), "all"]:
+        sel = [r for r in rows if name == "all" or r[2] == name]
+        n = len(sel)
+        pct = [100.0 * sum(r[c] for r in sel) / n if n else float("nan") for c in (4, 5, 6, 8)]
+        out.append((name, n, *pct))
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,17 +157,8 @@ def run(args: argparse.Namespace) -> int:
     ordered = [found[t] for t in tokens]
     rows = feasibility_rows(ordered, traj, args.batch_size)
     write_csv(args.out, rows)
-    n = len(rows)
-    curv = sum(r[3] for r in rows)
-    drv = sum(r[4] for r in rows)
-    print(
-        f"{n} proposals of {len(tokens)} scenes: curvature violations {curv} ({100 * curv / max(n, 1):.2f} %), drivable-area violations {drv} ({100 * drv / max(n, 1):.2f} %) -> {args.out}"
-    )
-    # the paper's split by t0 ego speed
-    speed = {s.token: float((s.ego_velocity.astype(float) ** 2).sum() ** 0.5) for s in ordered}
-    for name, keep in (("0-2 m/s", lambda v: v < 2.0), (">=2 m/s", lambda v: v >= 2.0)):
-        sel = [r for r in rows if keep(speed[r[0]])]
-        print(
-            f"  t0 speed {name:<8} {len(sel):6d} proposals, curvature violations {sum(r[3] for r in sel)}, drivable-area violations {sum(r[4] for r in sel)}"
-        )
+    print(f"{len(rows)} proposals of {len(tokens)} scenes -> {args.out}")
+    print("bucket        proposals  curv. faithful %  curv. physical %  expert curv. %  DA viol. %")
+    for name, n, faithful, physical, expert, drivable in bucket_summary(rows):
+        print(f"{name:<12} {n:10d} {faithful:17.2f} {physical:17.2f} {expert:15.2f} {drivable:11.2f}")
     return 0

@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
     parser.add_argument(
-        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v2)"
+        "--out", default=None, help="dataset folder (default: $FEAX_DATA or ~/.cache/feax/synthetic-v<version>)"
     )
     parser.add_argument("--train", type=int, default=DEFAULT_SIZES["train"], help="train scenes (default %(default)s)")
     parser.add_argument("--val", type=int, default=DEFAULT_SIZES["val"], help="validation scenes (default %(default)s)")
@@ -36,6 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(DEFAULT_REFERENCE_SPLITS),
         help="comma-separated splits that get the PDM-Closed reference at generation, or 'none' / 'all' "
         "(default %(default)s; ~0.3 s per scene per core)",
+    )
+    parser.add_argument(
+        "--curvature-filter",
+        choices=("off", "faithful"),
+        default="off",
+        dest="curvature_filter",
+        help="reject experts that break the adaptive curvature bound (faithful: the paper's definition, float64) "
+        "or keep every expert as NAVSIM does (default %(default)s; docs/synthetic.md)",
     )
     parser.add_argument(
         "--report", action="store_true", help="write and print the dataset report (distributions, BEV PNGs)"
@@ -86,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=not args.no_progress,
             reference_splits=ref,
+            curvature_filter=args.curvature_filter,
         )
     except DatasetIntegrityError as exc:
         print(f"feax generate: {exc}")

@@ -200,7 +200,10 @@ class ResultsWriter(pl.Callback):
         rows = [rows[i] for i in keep]
         out = self.resolve_dir(trainer)
         name = self.name or _run_name(trainer, out)
-        self.summary = write_run(out, rows, plans=all_plans, name=name, speed_edges=self.speed_edges, plots=self.plots)
+        protocol = pl_module.evaluation_protocol() if hasattr(pl_module, "evaluation_protocol") else None
+        self.summary = write_run(
+            out, rows, plans=all_plans, name=name, speed_edges=self.speed_edges, plots=self.plots, protocol=protocol
+        )
         self.written_to = out
         if worst:
             unique = {c.info["token"]: c for c in worst}.values()

@@ -3,12 +3,15 @@
 What a run writes (``ResultsWriter``, or :func:`write_run` from Python):
 
 - ``results.csv``: one row per scene (:data:`COLUMNS`): subscores and PDMS from the NAVSIM v1
-  scorer, the plan's drivable-area and curvature violation flags (exact polygon test of the 8
-  planned footprints; the shared curvature estimator with its defaults), the t0 speed and its
-  bucket, and the failure cause of a score-zero scene.
-- ``summary.json`` / ``summary.md``: the main table (NC, DAC, TTC, C, EP, PDMS), violation
-  rates, violation counts by t0 speed bucket and the failure-cause distribution of score-zero
-  scenes (paper Tables 1-3), every number recomputable from ``results.csv``.
+  scorer, the plan's drivable-area flag (exact polygon test of the 8 planned footprints), its
+  faithful and physical curvature flags and the expert's (the shared float64 estimator; see
+  `feax.metrics.functional`), the t0 speed and its bucket, the expert's path length and the
+  feasibility bucket (standstill / 0-2 m/s / >= 2 m/s), and the failure cause of a score-zero
+  scene.
+- ``summary.json`` / ``summary.md``: the evaluation protocol, the main table (NC, DAC, TTC, C,
+  EP, PDMS), violation rates, the four feasibility numbers per bucket (faithful, physical,
+  expert, drivable area) and the failure-cause distribution of score-zero scenes (paper Tables
+  1-3), every number recomputable from ``results.csv``.
 - ``plans.npz``: the plans as a proposals file (``tokens`` (S,), ``trajectories`` (S, 1, 8, 3)),
   which ``feax score``, ``feax feasibility`` and ``feax render`` read.
 - ``figures/``: BEV renders of the worst scenes and the plots (:mod:`feax.viz`).
@@ -36,16 +39,21 @@ from feax.metrics.functional import (
     FAILURE_CAUSES,
     SPEED_EDGES_MPS,
     bucket_counts,
+    curvature_flags,
     drivable_violation,
     failure_cause,
     failure_cause_counts,
     failure_cause_shares,
+    feasibility_bucket_index,
+    feasibility_bucket_labels,
+    path_length,
     rate,
     speed_bucket_index,
     speed_bucket_labels,
     t0_speed,
     valid_plans,
 )
+from feax.modules.il import describe_protocol
 from feax.scoring.pdm import PDMScorer
 from feax.types import SceneBatch
 
@@ -80,10 +88,32 @@ COLUMNS = (
     "valid",
     "drivable_violation",
     "curvature_violation",
+    "curvature_violation_physical",
     "max_abs_curvature",
+    "expert_curvature_violation",
+    "expert_curvature_violation_physical",
     "t0_speed",
     "speed_bucket",
+    "expert_path_m",
+    "bucket",
     "failure_cause",
+)
+BOOL_COLUMNS = (
+    "valid",
+    "drivable_violation",
+    "curvature_violation",
+    "curvature_violation_physical",
+    "expert_curvature_violation",
+    "expert_curvature_violation_physical",
+)
+TEXT_COLUMNS = ("token", "speed_bucket", "bucket", "failure_cause")
+# feasibility columns added with the four-number report; an empty cell means "not recorded"
+OPTIONAL_COLUMNS = (
+    "curvature_violation_physical",
+    "expert_curvature_violation",
+    "expert_curvature_violation_physical",
+    "expert_path_m",
+    "bucket",
 )
 DEFAULT_SPEED_EDGES = SPEED_EDGES_MPS  # m/s: the paper's 0-2 and >= 2 m/s buckets
 
@@ -113,7 +143,8 @@ def drivable_violations(batch: SceneBatch, trajectories: Tensor) -> Tensor:
 
 
 def curvature_stats(trajectories: Tensor) -> tuple[Tensor, Tensor]:
-    """Curvature violation and max |kappa| of plans, with the shared estimator's defaults.
+    """Faithful curvature violation and max |kappa| of plans, with the shared estimator's
+    defaults (float64).
 
     Args:
         trajectories: (B, H, 3) poses at 0.5 s steps, metres.
@@ -121,7 +152,7 @@ def curvature_stats(trajectories: Tensor) -> tuple[Tensor, Tensor]:
     Returns:
         (B,) bool violation, (B,) max |kappa| in 1/m.
     """
-    prof = curvature_profile(trajectories[..., :2].float())
+    prof = curvature_profile(trajectories[..., :2])
     return prof.violation, prof.max_abs_kappa
 
 
@@ -164,8 +195,13 @@ def scene_rows(
     drv = drivable_violations(batch, safe).cpu()
     curv, kmax = curvature_stats(safe)
     curv, kmax = curv.cpu(), kmax.cpu()
+    _, curv_phys = curvature_flags(safe)
+    exp_curv, exp_phys = (f.cpu() for f in curvature_flags(batch.expert_future))
     speed = t0_speed(batch).detach().cpu()
     labels, bucket = speed_bucket_labels(speed_edges), speed_bucket_index(speed, speed_edges)
+    expert_path = path_length(batch.expert_future).cpu()
+    flabels = feasibility_bucket_labels(speed_edges)
+    fbucket = feasibility_bucket_index(expert_path, speed, speed_edges)
     rows = []
     for b, token in enumerate(batch.tokens):
         failed = bool(table["failed"][b]) or not bool(finite[b])
@@ -175,9 +211,14 @@ def scene_rows(
         row["valid"] = not failed
         row["drivable_violation"] = bool(drv[b]) if not failed else False
         row["curvature_violation"] = bool(curv[b]) if not failed else False
+        row["curvature_violation_physical"] = bool(curv_phys[b]) if not failed else False
         row["max_abs_curvature"] = float(kmax[b]) if not failed else float("nan")
+        row["expert_curvature_violation"] = bool(exp_curv[b])
+        row["expert_curvature_violation_physical"] = bool(exp_phys[b])
         row["t0_speed"] = float(speed[b])
         row["speed_bucket"] = labels[int(bucket[b])]
+        row["expert_path_m"] = float(expert_path[b])
+        row["bucket"] = flabels[int(fbucket[b])]
         row["failure_cause"] = "" if failed else failure_cause(row["nc"], row["dac"], row["pdms"])
         rows.append(row)
     return rows
@@ -247,10 +288,12 @@ def read_results_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
         for line, raw in enumerate(reader, start=2):
             row: dict[str, Any] = {}
             for k, v in raw.items():
+                if v == "" and k in OPTIONAL_COLUMNS:
+                    continue  # a column this run did not fill (e.g. rows written before it existed)
                 try:
-                    if k in ("token", "speed_bucket", "failure_cause"):
+                    if k in TEXT_COLUMNS:
                         row[k] = v
-                    elif k in ("valid", "drivable_violation", "curvature_violation"):
+                    elif k in BOOL_COLUMNS:
                         row[k] = bool(int(v))
                     else:
                         row[k] = float(v) if v != "" else float("nan")
@@ -264,7 +307,10 @@ def read_results_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
 # Summary
 # --------------------------------------------------------------------------------------------
 def summarise(
-    rows: Sequence[Mapping[str, Any]], speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, name: str = ""
+    rows: Sequence[Mapping[str, Any]],
+    speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES,
+    name: str = "",
+    protocol: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The run's summary from its per-scene rows (every number recomputable from the CSV).
 
@@ -273,15 +319,25 @@ def summarise(
     paper's Table 1, 'drivable_area' and 'collision' include 'both' (so they may sum past 100).
     Every figure is the `feax.metrics.functional` definition the logged test metrics use.
 
+    Buckets are the feasibility buckets (``bucket`` column: standstill, then the t0 speed buckets
+    of the moving scenes). Rows of an older CSV without that column fall back to the t0 speed
+    buckets, and their physical / expert figures are None.
+
     Returns:
-        {"name", "num_scenes", "num_valid", "num_failed", "scores": {nc, dac, ddc, ttc, ep,
-        comfort, pdms}, "violations": {dac_zero_rate (the paper's DA violation rate, 100 - DAC),
-        dac_zero_count, drivable_area_rate (plan footprint off the drivable area), curvature_rate,
-        drivable_area_count, curvature_count}, "speed_buckets": [{bucket, scenes, curvature_violations,
-        drivable_violations}], "failure_causes": {"score_zero": n, <cause>: {count, percent}}}.
+        {"name", "protocol" (as given, or None), "num_scenes", "num_valid", "num_failed",
+        "scores": {nc, dac, ddc, ttc, ep, comfort, pdms}, "violations": {dac_zero_rate (the
+        paper's DA violation rate, 100 - DAC), dac_zero_count, drivable_area_rate (plan footprint
+        off the drivable area), drivable_area_count, curvature_rate / curvature_count (faithful),
+        curvature_physical_rate / _count, expert_curvature_rate / _count,
+        expert_curvature_physical_rate / _count}, "speed_buckets": [{bucket, scenes,
+        curvature_violations (faithful), physical_curvature_violations,
+        expert_curvature_violations, expert_physical_curvature_violations, drivable_violations,
+        faithful_rate, physical_rate, expert_rate, expert_physical_rate, drivable_rate}],
+        "failure_causes": {"score_zero": n, <cause>: {count, percent}}}.
     """
     valid = [r for r in rows if r.get("valid", True)]
     n = len(valid)
+    full = all("bucket" in r and "curvature_violation_physical" in r for r in valid)
 
     def mean(key: str) -> float:
         vals = [float(r[key]) for r in valid if not math.isnan(float(r[key]))]
@@ -290,43 +346,84 @@ def summarise(
     def column(key: str, dtype: torch.dtype = torch.float64) -> Tensor:
         return torch.tensor([float(r[key]) for r in valid], dtype=dtype)
 
+    def share(flags: Tensor | None) -> tuple[float | None, int | None]:
+        if flags is None:
+            return None, None
+        return float(rate(flags.sum(), torch.tensor(n))), int(flags.sum())
+
     scores = {k: mean(k) for k in SUBSCORE_KEYS}
-    drv, curv = column("drivable_violation").bool(), column("curvature_violation").bool()
-    n_drv, n_curv = int(drv.sum()), int(curv.sum())
-    n_dac0 = int((column("dac") == 0.0).sum())
-    labels = speed_bucket_labels(speed_edges)
-    bucket = speed_bucket_index(column("t0_speed", torch.float32), speed_edges)
-    per_bucket = {
-        "scenes": bucket_counts(bucket, torch.ones(n, dtype=torch.bool), len(labels)),
-        "curvature_violations": bucket_counts(bucket, curv, len(labels)),
-        "drivable_violations": bucket_counts(bucket, drv, len(labels)),
+    flags: dict[str, Tensor | None] = {
+        "curvature_violations": column("curvature_violation").bool(),
+        "physical_curvature_violations": column("curvature_violation_physical").bool() if full else None,
+        "expert_curvature_violations": column("expert_curvature_violation").bool() if full else None,
+        "expert_physical_curvature_violations": column("expert_curvature_violation_physical").bool() if full else None,
+        "drivable_violations": column("drivable_violation").bool(),
     }
-    buckets = [{"bucket": lab, **{k: int(v[i]) for k, v in per_bucket.items()}} for i, lab in enumerate(labels)]
+    n_dac0 = int((column("dac") == 0.0).sum())
+    if full:
+        labels = feasibility_bucket_labels(speed_edges)
+        known = {lab: i for i, lab in enumerate(labels)}
+        unknown = sorted({str(r["bucket"]) for r in valid} - set(known))
+        if unknown:
+            raise ValueError(
+                f"results rows hold bucket(s) {unknown}, not among {labels} (speed_edges {list(speed_edges)})"
+            )
+        bucket = torch.tensor([known[str(r["bucket"])] for r in valid], dtype=torch.long)
+    else:
+        labels = speed_bucket_labels(speed_edges)
+        bucket = speed_bucket_index(column("t0_speed", torch.float32), speed_edges)
+    per_bucket: dict[str, Tensor | None] = {
+        "scenes": bucket_counts(bucket, torch.ones(n, dtype=torch.bool), len(labels))
+    }
+    for k, f in flags.items():
+        per_bucket[k] = None if f is None else bucket_counts(bucket, f, len(labels))
+    rate_of = {
+        "faithful_rate": "curvature_violations",
+        "physical_rate": "physical_curvature_violations",
+        "expert_rate": "expert_curvature_violations",
+        "expert_physical_rate": "expert_physical_curvature_violations",
+        "drivable_rate": "drivable_violations",
+    }
+    buckets = []
+    for i, lab in enumerate(labels):
+        entry: dict[str, Any] = {"bucket": lab}
+        for k, v in per_bucket.items():
+            entry[k] = None if v is None else int(v[i])
+        for r_key, c_key in rate_of.items():
+            c = per_bucket[c_key]
+            entry[r_key] = None if c is None else float(rate(c[i], per_bucket["scenes"][i]))  # type: ignore[index]
+        buckets.append(entry)
     counts = failure_cause_counts(column("nc"), column("dac"), column("pdms"))
     shares = failure_cause_shares(counts)
     failure: dict[str, Any] = {"score_zero": int(counts["num_zero"])}
     for k in FAILURE_CAUSES:
         failure[k] = {"count": int(counts[k]), "percent": 100.0 * float(shares[k])}
+    violations: dict[str, Any] = {
+        "dac_zero_rate": float(rate(torch.tensor(n_dac0), torch.tensor(n))),
+        "dac_zero_count": n_dac0,
+    }
+    for key, f in (
+        ("drivable_area", flags["drivable_violations"]),
+        ("curvature", flags["curvature_violations"]),
+        ("curvature_physical", flags["physical_curvature_violations"]),
+        ("expert_curvature", flags["expert_curvature_violations"]),
+        ("expert_curvature_physical", flags["expert_physical_curvature_violations"]),
+    ):
+        violations[f"{key}_rate"], violations[f"{key}_count"] = share(f)
     return {
         "name": name,
+        "protocol": None if protocol is None else dict(protocol),
         "num_scenes": len(rows),
         "num_valid": n,
         "num_failed": len(rows) - n,
         "scores": scores,
-        "violations": {
-            "dac_zero_rate": float(rate(torch.tensor(n_dac0), torch.tensor(n))),
-            "dac_zero_count": n_dac0,
-            "drivable_area_rate": float(rate(torch.tensor(n_drv), torch.tensor(n))),
-            "curvature_rate": float(rate(torch.tensor(n_curv), torch.tensor(n))),
-            "drivable_area_count": n_drv,
-            "curvature_count": n_curv,
-        },
+        "violations": violations,
         "speed_buckets": buckets,
         "failure_causes": failure,
     }
 
 
-def _pct(v: float, digits: int = 2) -> str:
+def _pct(v: float | None, digits: int = 2) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100.0 * v:.{digits}f}"
 
 
@@ -334,9 +431,11 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     """The summary as Markdown: main table, violations, speed buckets, failure causes."""
     s, v = summary["scores"], summary["violations"]
     title = f"# Evaluation: {summary['name']}" if summary.get("name") else "# Evaluation"
+    protocol = summary.get("protocol")
     lines = [
         title,
         "",
+        *([f"Protocol: {describe_protocol(protocol)}.", ""] if protocol else []),
         f"{summary['num_scenes']} scenes, {summary['num_valid']} scored"
         + (f", **{summary['num_failed']} failed** (excluded from the means)" if summary["num_failed"] else "")
         + ". Scores and rates in %.",
@@ -349,16 +448,11 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         "",
         f"DA viol.: {v['drivable_area_count']} scene(s) whose plan puts a footprint corner off the drivable area at some "
         f"planned pose (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the adaptive "
-        f"bound at some plan point. DAC 0 after simulation: {v['dac_zero_count']} scene(s) (the paper's DA column equals "
-        "100 - DAC).",
+        f"bound at some plan point (faithful: the paper's definition). DAC 0 after simulation: {v['dac_zero_count']} "
+        "scene(s) (the paper's DA column equals 100 - DAC).",
         "",
-        "## Violations by t0 speed",
-        "",
-        "| t0 speed | scenes | curvature violations | drivable-area violations |",
-        "|---|---|---|---|",
+        *feasibility_table(summary),
     ]
-    for b in summary["speed_buckets"]:
-        lines.append(f"| {b['bucket']} | {b['scenes']} | {b['curvature_violations']} | {b['drivable_violations']} |")
     f = summary["failure_causes"]
     lines += [
         "",
@@ -377,6 +471,53 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def feasibility_table(summary: Mapping[str, Any]) -> list[str]:
+    """Markdown lines: the four feasibility numbers (%) per bucket and over all scenes."""
+    v = summary["violations"]
+    lines = [
+        "Feasibility (% of the bucket's scenes): faithful = the paper's curvature flag (any plan point); "
+        "physical = points slower than 0.5 m/s ignored; expert = the expert's faithful flag through the same estimator "
+        "(physical in brackets); DA = plan footprint off the drivable area. Standstill: the expert moves < 0.5 m in 4 s; "
+        "the other scenes by t0 speed.",
+        "",
+        "| bucket | scenes | curv. faithful | curv. physical | expert curv. | DA viol. |",
+        "|---|---|---|---|---|---|",
+    ]
+
+    def cells(n, faithful, physical, expert, expert_phys, drivable) -> str:
+        exp = _pct(expert) if expert is not None else "n/a"
+        if expert_phys is not None:
+            exp += f" ({_pct(expert_phys)})"
+        return f"{n} | {_pct(faithful)} | {_pct(physical)} | {exp} | {_pct(drivable)}"
+
+    for b in summary["speed_buckets"]:
+        lines.append(
+            f"| {b['bucket']} | "
+            + cells(
+                b["scenes"],
+                b.get("faithful_rate"),
+                b.get("physical_rate"),
+                b.get("expert_rate"),
+                b.get("expert_physical_rate"),
+                b.get("drivable_rate"),
+            )
+            + " |"
+        )
+    lines.append(
+        "| all | "
+        + cells(
+            summary["num_valid"],
+            v.get("curvature_rate"),
+            v.get("curvature_physical_rate"),
+            v.get("expert_curvature_rate"),
+            v.get("expert_curvature_physical_rate"),
+            v.get("drivable_area_rate"),
+        )
+        + " |"
+    )
+    return lines
+
+
 def _pct1(p: float) -> str:
     return "n/a" if math.isnan(p) else f"{p:.2f}"
 
@@ -384,8 +525,9 @@ def _pct1(p: float) -> str:
 def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> str:
     """Several runs side by side (the ablation table): one row per run.
 
-    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (plan off the drivable area), curv. viol. (all
-    %), curvature violations per speed bucket (counts), scored scenes.
+    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (plan off the drivable area), curv. viol.
+    (faithful), curv. phys. (physical; n/a for an older summary) (all %), faithful curvature
+    violations per bucket (counts), scored scenes.
     """
     if not summaries:
         raise ValueError("compare: no runs")
@@ -393,7 +535,15 @@ def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str
     if len(names) != len(summaries):
         raise ValueError(f"compare: {len(names)} names for {len(summaries)} runs")
     buckets = [b["bucket"] for b in summaries[0]["speed_buckets"]]
-    head = ["run", *(h for h, _ in MAIN_TABLE), "DA viol.", "curv. viol.", *(f"curv. {b}" for b in buckets), "scenes"]
+    head = [
+        "run",
+        *(h for h, _ in MAIN_TABLE),
+        "DA viol.",
+        "curv. viol.",
+        "curv. phys.",
+        *(f"curv. {b}" for b in buckets),
+        "scenes",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, s in zip(names, summaries):
         by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
@@ -403,6 +553,7 @@ def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str
             *(_pct(s["scores"][k]) for _, k in MAIN_TABLE),
             _pct(viol["drivable_area_rate"]),
             _pct(viol["curvature_rate"]),
+            _pct(viol.get("curvature_physical_rate")),
         ]
         cells += [str(by.get(b, "n/a")) for b in buckets]
         cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
@@ -460,6 +611,7 @@ def write_run(
     name: str = "",
     speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES,
     plots: bool = True,
+    protocol: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write results.csv, summary.json, summary.md (and plans.npz, figures/*.png) into `out_dir`.
 
@@ -468,6 +620,7 @@ def write_run(
         plans: optional (S, H, 3) plans in row order (for plans.npz and the curvature plot).
         name: run name shown in the summary.
         plots: draw the curvature-vs-speed, speed-bucket and subscore plots.
+        protocol: the evaluation protocol (`ILModule.evaluation_protocol`), stored in the summary.
 
     Returns:
         the summary dict.
@@ -475,7 +628,7 @@ def write_run(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_results_csv(out / "results.csv", rows)
-    summary = summarise(rows, speed_edges, name=name)
+    summary = summarise(rows, speed_edges, name=name, protocol=protocol)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     (out / "summary.md").write_text(summary_markdown(summary))
     if plans is not None:
@@ -489,7 +642,7 @@ def write_run(
             viz.plot_speed_buckets({label: {b["bucket"]: b["curvature_violations"] for b in summary["speed_buckets"]}}),
         )
         if plans is not None and len(plans):
-            prof = curvature_profile(torch.as_tensor(np.asarray(plans, np.float32)[..., :2]))
+            prof = curvature_profile(torch.as_tensor(np.asarray(plans, np.float64)[..., :2]))
             ok = np.array([bool(r.get("valid", True)) for r in rows])
             v, k = prof.speed[:, 1:-1].numpy()[ok], prof.kappa[:, 1:-1].numpy()[ok]
             viz.save_png(fig / "curvature_vs_speed.png", viz.plot_curvature_vs_speed(v.ravel(), k.ravel()))

@@ -23,6 +23,7 @@ EPS_ARC = 1e-6  # m, minimum arc-length increment
 EPS_KAPPA = 1e-6  # stabiliser of the curvature denominator
 METRIC_DTYPE = torch.float64  # the authors' metric precision; every metric / report path uses it
 PHYSICAL_MIN_SPEED_MPS = 0.5  # the physical rate ignores points slower than this
+STANDSTILL_PATH_M = 0.5  # an expert moving less than this in 4 s is a standstill scene (reports)
 
 
 @dataclass

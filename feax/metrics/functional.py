@@ -9,13 +9,24 @@ Definitions (FeaXDrive section 5, `shared/specs/feaxdrive.md` section 4; NAVSIM 
 - **valid plan**: every planned pose is finite. Rates and counts are over valid plans; the
   scorer (``nan_policy="fail"``) scores the others 0 and flags them ``failed``, and they are
   left out of every mean, as NAVSIM's ``skipna`` aggregation does.
-- **curvature violation**: some |kappa_i| of the 8 planned poses exceeds the speed-adaptive
-  bound of the shared estimator (`feax.geometry.curvature.curvature_profile`, its defaults).
+- **curvature violation** (the *faithful* flag, the paper's definition): some |kappa_i| of the 8
+  planned poses exceeds the speed-adaptive bound of the shared estimator
+  (`feax.geometry.curvature.curvature_profile`, its defaults: chord first derivative, float64),
+  one 0/1 flag per plan, no speed threshold.
+- **physical curvature violation**: the same, ignoring the points whose estimated speed is below
+  0.5 m/s (`PHYSICAL_MIN_SPEED_MPS`): millimetre jitter of a near-standing plan is no
+  infeasibility a vehicle could show.
+- **expert curvature violation**: the faithful (and physical) flag of the scene's expert future
+  through the same estimator, the floor a planner imitating it can reach.
 - **drivable-area violation**: some Pacifica footprint corner at some planned pose lies outside
   every ROADBLOCK / INTERSECTION / CARPARK_AREA polygon (exact strict polygon test, not the
   raster; NAVSIM's definition of the drivable area).
 - **speed bucket**: the t0 ego speed |ego_velocity| falls in [e_{k-1}, e_k); a speed on an edge
   belongs to the upper bucket; default edges (2,) give the paper's 0-2 and >= 2 m/s buckets.
+- **feasibility bucket** (the reports' split): *standstill* when the expert's path over the 4 s
+  horizon (the polyline from the t0 rear-axle origin through its 8 future positions) is shorter
+  than 0.5 m (`STANDSTILL_PATH_M`); every other scene goes to the speed bucket of its t0 speed
+  (default "0-2 m/s" and ">=2 m/s"). The paper's 0-2 m/s bucket is about standstill + 0-2 m/s.
 - **failure causes** of the scored scenes with PDMS 0: *drivable_area* = DAC 0 and
   *collision* = NC 0, each **including** the scenes that fail both (so the two shares may sum
   past 100 %, as the paper's Table 1: 69.25 / 32.42 / 1.67 %); *both* = NC 0 and DAC 0;
@@ -32,13 +43,14 @@ import torch
 from torch import Tensor
 
 from feax.geometry.boxes import ego_footprint
-from feax.geometry.curvature import curvature_profile
+from feax.geometry.curvature import PHYSICAL_MIN_SPEED_MPS, STANDSTILL_PATH_M, curvature_profile
 from feax.geometry.polygons import points_in_polygons
 from feax.types import POSE_DT, PolygonType, SceneBatch
 
 SUBSCORES = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
 FAILURE_CAUSES = ("drivable_area", "collision", "both", "other")
 SPEED_EDGES_MPS = (2.0,)  # bucket edges: [0, 2) and [2, inf) m/s, as the paper reports
+STANDSTILL = "standstill"  # the label of the scenes whose expert moves < STANDSTILL_PATH_M in 4 s
 
 
 # --------------------------------------------------------------------------------------------
@@ -67,6 +79,27 @@ def curvature_violation(trajectories: Tensor, dt: float = POSE_DT, **estimator: 
         False
     """
     return curvature_profile(trajectories.detach(), dt=dt, **estimator).violation
+
+
+def curvature_flags(trajectories: Tensor, dt: float = POSE_DT, **estimator: Any) -> tuple[Tensor, Tensor]:
+    """The faithful and the physical curvature flags of plans (one estimator run, float64).
+
+    Args:
+        trajectories: (..., H, >=2) poses, metres.
+        dt: seconds between poses.
+        **estimator: further `curvature_profile` options.
+
+    Returns:
+        (...) bool faithful (any point), (...) bool physical (points >= 0.5 m/s only).
+
+    Example:
+        >>> t = torch.arange(1, 9.0) * 0.5
+        >>> creeping = torch.stack([0.05 * t, 0.01 * torch.sin(7 * t), 0 * t], -1)  # 0.1 m/s, wiggling
+        >>> [f.item() for f in curvature_flags(creeping)]
+        [True, False]
+    """
+    prof = curvature_profile(trajectories.detach(), dt=dt, **estimator)
+    return prof.violation, prof.violates(PHYSICAL_MIN_SPEED_MPS)
 
 
 def corners_inside(trajectories: Tensor, polygons: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -157,6 +190,57 @@ def speed_bucket_index(speed: Tensor, edges: Sequence[float] = SPEED_EDGES_MPS) 
 def t0_speed(batch: SceneBatch) -> Tensor:
     """(B,) t0 ego speed |ego_velocity|, m/s (float32)."""
     return batch.ego_velocity.float().norm(dim=-1)
+
+
+def path_length(positions: Tensor) -> Tensor:
+    """(..., H, >=2) future positions -> (...) float64 length of the polyline from the t0 origin
+    through them, metres.
+
+    Example:
+        >>> path_length(torch.tensor([[3.0, 4.0], [3.0, 4.0], [3.0, 5.0]])).item()
+        6.0
+    """
+    p = positions[..., :2].detach().double()
+    p = torch.cat([torch.zeros_like(p[..., :1, :]), p], -2)
+    return (p[..., 1:, :] - p[..., :-1, :]).norm(dim=-1).sum(-1)
+
+
+def feasibility_bucket_labels(edges: Sequence[float] = SPEED_EDGES_MPS) -> list[str]:
+    """ "standstill", then the speed buckets of the moving scenes.
+
+    Example:
+        >>> feasibility_bucket_labels()
+        ['standstill', '0-2 m/s', '>=2 m/s']
+    """
+    return [STANDSTILL, *speed_bucket_labels(edges)]
+
+
+def feasibility_bucket_index(
+    expert_path_m: Tensor,
+    speed: Tensor,
+    edges: Sequence[float] = SPEED_EDGES_MPS,
+    standstill_m: float = STANDSTILL_PATH_M,
+) -> Tensor:
+    """(...) int64 feasibility bucket: 0 standstill (expert path < standstill_m), else 1 + the t0
+    speed bucket.
+
+    Args:
+        expert_path_m: (...) expert path length over the horizon (:func:`path_length`), metres.
+        speed: (...) t0 ego speed, m/s.
+
+    Example:
+        >>> feasibility_bucket_index(torch.tensor([0.2, 0.2, 3.0, 30.0]), torch.tensor([0.0, 5.0, 1.0, 9.0])).tolist()
+        [0, 0, 1, 2]
+    """
+    moving = 1 + speed_bucket_index(speed, edges)
+    return torch.where(
+        torch.as_tensor(expert_path_m).to(moving.device) < standstill_m, torch.zeros_like(moving), moving
+    )
+
+
+def feasibility_bucket(batch: SceneBatch, edges: Sequence[float] = SPEED_EDGES_MPS) -> Tensor:
+    """(B,) int64 feasibility bucket of each scene (:func:`feasibility_bucket_index`)."""
+    return feasibility_bucket_index(path_length(batch.expert_future), t0_speed(batch), edges)
 
 
 def bucket_counts(bucket: Tensor, flags: Tensor, num_buckets: int) -> Tensor:

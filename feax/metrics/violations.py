@@ -19,9 +19,12 @@ from feax.metrics.functional import (
     SPEED_EDGES_MPS,
     bucket_counts,
     check_speed_edges,
+    curvature_flags,
     curvature_violation,
     drivable_corners_inside,
     drivable_violation,
+    feasibility_bucket,
+    feasibility_bucket_labels,
     rate,
     speed_bucket_index,
     speed_bucket_labels,
@@ -35,6 +38,7 @@ SPEED_BUCKETS_MPS = SPEED_EDGES_MPS  # bucket edges: [0, 2) and [2, inf) m/s, as
 __all__ = [
     "CurvatureViolationRate",
     "DrivableAreaViolationRate",
+    "FeasibilityByBucket",
     "ViolationCountsBySpeed",
     "ViolationsBySpeed",
     "curvature_violation",
@@ -218,4 +222,91 @@ class ViolationCountsBySpeed(ViolationsBySpeed):
             out[f"curvature_violation_rate_{tag}"] = rate(counts["curvature"][i], counts["plans"][i]).float()
             out[f"drivable_violation_rate_{tag}"] = rate(counts["drivable"][i], counts["plans"][i]).float()
             out[f"plans_{tag}"] = counts["plans"][i].float()
+        return out
+
+
+def bucket_tag(label: str) -> str:
+    """Metric-key form of a bucket label: "standstill", "0-2mps", "ge2mps"."""
+    return label.replace(" m/s", "mps").replace(">=", "ge")
+
+
+class FeasibilityByBucket(Metric):
+    """The four feasibility numbers per bucket: standstill, 0-2 m/s, >= 2 m/s (and all scenes).
+
+    Buckets are `feax.metrics.functional.feasibility_bucket` (standstill: the expert moves less
+    than 0.5 m in 4 s; the other scenes by t0 speed). Per bucket, over valid plans: the faithful
+    curvature-violation rate (the paper's one 0/1 flag per plan), the physical rate (points
+    slower than 0.5 m/s ignored), the expert's own faithful (and physical) rate through the same
+    estimator, and the drivable-area violation rate. Sum states (DDP-exact).
+
+    Args:
+        edges: t0 speed edges of the moving scenes, m/s (default (2.0,)).
+        dt: seconds between planned poses.
+
+    `compute()` returns scalars keyed ``feasibility/<tag>/<figure>`` with tag in standstill,
+    0-2mps, ge2mps, all and figure in faithful, physical, expert, expert_physical, drivable
+    (rates in [0, 1], NaN for an empty bucket) and scenes (count).
+
+    Example:
+        >>> from feax.data.batch import collate_scenes
+        >>> from feax.testing import straight_road_scene
+        >>> batch = collate_scenes([straight_road_scene()])
+        >>> m = FeasibilityByBucket()
+        >>> m.update(batch.expert_future, batch)
+        >>> out = m.compute()
+        >>> [out[f"feasibility/all/{k}"].item() for k in ("scenes", "faithful", "physical", "expert", "drivable")]
+        [1.0, 0.0, 0.0, 0.0, 0.0]
+    """
+
+    is_differentiable = False
+    higher_is_better = False
+    full_state_update = False
+    FIGURES = ("faithful", "physical", "expert", "expert_physical", "drivable")
+
+    def __init__(self, edges: Sequence[float] = SPEED_BUCKETS_MPS, dt: float = POSE_DT, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        try:
+            self.edges = check_speed_edges(edges)
+        except ValueError:
+            raise ValueError(f"FeasibilityByBucket.edges must be increasing positive speeds, got {edges}") from None
+        self.dt = dt
+        n = len(self.edges) + 2
+        for name in ("scenes", *self.FIGURES):
+            self.add_state(name, torch.zeros(n, dtype=torch.long), dist_reduce_fx="sum")
+
+    @property
+    def bucket_names(self) -> list[str]:
+        return feasibility_bucket_labels(self.edges)
+
+    def update(self, trajectories: Tensor, batch: SceneBatch) -> None:
+        """trajectories: (B, 8, 3) or (B, G, 8, 3) poses, metres; batch: the B scenes."""
+        _check(trajectories)
+        n = len(self.edges) + 2
+        bucket = feasibility_bucket(batch, self.edges)
+        ok_b = valid_plans(trajectories)
+        ok = ok_b.reshape(-1).to(bucket.device)
+        plan_bucket = _per_plan(bucket, trajectories)
+        faithful, physical = curvature_flags(trajectories, self.dt)
+        exp_faithful, exp_physical = curvature_flags(batch.expert_future, self.dt)
+        drv = drivable_violation(_finite(trajectories, ok_b), batch)
+        flags = {
+            "faithful": faithful,
+            "physical": physical,
+            "expert": _per_plan(exp_faithful.to(bucket.device), trajectories),
+            "expert_physical": _per_plan(exp_physical.to(bucket.device), trajectories),
+            "drivable": drv,
+        }
+        self.scenes += bucket_counts(plan_bucket, ok, n)
+        for name, f in flags.items():
+            getattr(self, name).add_(bucket_counts(plan_bucket, f.reshape(-1).to(bucket.device) & ok, n))
+
+    def compute(self) -> dict[str, Tensor]:
+        out: dict[str, Tensor] = {}
+        tags = [bucket_tag(b) for b in self.bucket_names] + ["all"]
+        for i, tag in enumerate(tags):
+            pick = (lambda t: t.sum()) if tag == "all" else (lambda t, i=i: t[i])
+            n = pick(self.scenes)
+            out[f"feasibility/{tag}/scenes"] = n.float()
+            for name in self.FIGURES:
+                out[f"feasibility/{tag}/{name}"] = rate(pick(getattr(self, name)), n).float()
         return out

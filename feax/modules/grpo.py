@@ -94,7 +94,9 @@ class GRPOModule(ILModule):
         gradient_clip_val: max gradient norm per update (None: no clipping). GRPO optimises
             manually, so set this here, not on the Trainer.
         lr, weight_decay, betas, warmup_steps, min_lr_ratio: AdamW + cosine (paper: 1e-5, no warmup).
-        eval_num_samples, eval_seed, eval_guidance, eval_eta: evaluation, as the ILModule.
+        eval_num_samples, eval_seed, eval_guidance, eval_eta, eval_sigma_min, eval_noise_clip:
+            evaluation, as the ILModule (the policy's sampling floors above do not apply to it
+            when eval_sigma_min / eval_noise_clip are set).
     """
 
     def __init__(
@@ -125,6 +127,8 @@ class GRPOModule(ILModule):
         eval_seed: int = 0,
         eval_guidance: bool = True,
         eval_eta: float | None = None,
+        eval_sigma_min: float | None = None,
+        eval_noise_clip: float | None = None,
     ) -> None:
         super().__init__(
             planner,
@@ -138,6 +142,8 @@ class GRPOModule(ILModule):
             eval_seed=eval_seed,
             eval_guidance=eval_guidance,
             eval_eta=eval_eta,
+            eval_sigma_min=eval_sigma_min,
+            eval_noise_clip=eval_noise_clip,
         )
         self.save_hyperparameters(ignore=[] if _under_cli() else ["planner", "rewards"], logger=False)
         if group_size < 2:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import zlib
-from typing import Any, Iterable, cast
+from typing import Any, Iterable, Mapping, cast
 
 import lightning.pytorch as pl
 import torch
@@ -24,6 +24,7 @@ from feax.metrics.pdms import PlanningScore
 from feax.metrics.violations import (
     CurvatureViolationRate,
     DrivableAreaViolationRate,
+    FeasibilityByBucket,
     ViolationCountsBySpeed,
 )
 from feax.planner import DiffusionPlanner
@@ -36,7 +37,14 @@ except ImportError:  # pragma: no cover - a future Lightning without it
     _given_hyperparameters = None  # type: ignore[assignment]
 
 # the metric classes moved to feax.metrics; importable from here as before
-__all__ = ["DisplacementError", "ILModule", "PlanningScore", "ViolationCountsBySpeed", "warmup_cosine"]
+__all__ = [
+    "DisplacementError",
+    "ILModule",
+    "PlanningScore",
+    "ViolationCountsBySpeed",
+    "describe_protocol",
+    "warmup_cosine",
+]
 
 
 class ILModule(pl.LightningModule):
@@ -54,7 +62,12 @@ class ILModule(pl.LightningModule):
         eval_num_samples: trajectories sampled per scene at evaluation; metrics score the first.
         eval_seed: seed of the per-token evaluation noise.
         eval_guidance: apply the planner's guidance operators at evaluation.
-        eval_eta: sampler stochasticity at evaluation (None: the sampler's own, DDIM 0).
+        eval_eta: sampler stochasticity at evaluation (None: the sampler's own, DDIM 0). With
+            eta > 0 the step noise is drawn per scene from (eval_seed, token), like x_T.
+        eval_sigma_min: sigma floor of stochastic evaluation steps (None: the sampler's own;
+            the authors' evaluation: 1e-4, normalised units).
+        eval_noise_clip: clip of the stochastic evaluation noise, in standard deviations (None:
+            the sampler's own; the authors' evaluation: 1).
         log_metrics_every: log training losses every this many steps (Lightning's `log_every_n_steps` still applies).
     """
 
@@ -71,6 +84,8 @@ class ILModule(pl.LightningModule):
         eval_seed: int = 0,
         eval_guidance: bool = True,
         eval_eta: float | None = None,
+        eval_sigma_min: float | None = None,
+        eval_noise_clip: float | None = None,
     ) -> None:
         super().__init__()
         # Under LightningCLI the hyperparameters are the parsed config (planner included, as
@@ -95,6 +110,8 @@ class ILModule(pl.LightningModule):
         self.eval_seed = eval_seed
         self.eval_guidance = eval_guidance
         self.eval_eta = eval_eta
+        self.eval_sigma_min = eval_sigma_min
+        self.eval_noise_clip = eval_noise_clip
         self.val_metrics = self._make_metrics("val/")
         self.test_metrics = self._make_metrics("test/")
         # mean cost of each guidance operator on the final plans: shows what every operator
@@ -112,7 +129,8 @@ class ILModule(pl.LightningModule):
             "planning": PlanningScore(),
             "da_violation_rate": DrivableAreaViolationRate(),
             "curvature_violation_rate": CurvatureViolationRate(),
-            "by_speed": ViolationCountsBySpeed(),
+            # faithful / physical / expert / drivable-area rates per standstill, 0-2, >= 2 m/s bucket
+            "feasibility": FeasibilityByBucket(),
             "displacement": DisplacementError(),
         }
         return MetricCollection(metrics, prefix=prefix, compute_groups=False)
@@ -172,8 +190,46 @@ class ILModule(pl.LightningModule):
         """(B, G, H, 3) evaluation samples in metres, from per-token seeded noise."""
         planner = self.eval_planner
         G = num_samples or self.eval_num_samples
-        noise = planner.initial_noise(batch, G, self.eval_seed)
-        return planner.sample(batch, G, noise=noise, eta=self.eval_eta, guidance=self.eval_guidance)
+        if self.evaluation_protocol()["eta"] > 0:
+            noise, steps = planner.initial_noise(batch, G, self.eval_seed, steps=True)
+        else:
+            noise, steps = planner.initial_noise(batch, G, self.eval_seed), None
+        return planner.sample(
+            batch,
+            G,
+            noise=noise,
+            eta=self.eval_eta,
+            guidance=self.eval_guidance,
+            step_noise=steps,
+            sigma_min=self.eval_sigma_min,
+            noise_clip=self.eval_noise_clip,
+        )
+
+    def evaluation_protocol(self) -> dict[str, Any]:
+        """How evaluation samples: {"name", "eta", "sigma_min", "noise_clip", "seed", "guidance"}.
+
+        name is "deterministic" (eta 0, the default), "authors_stochastic" (eta 1, sigma floor
+        1e-4, noise clip 1: the FeaXDrive authors' evaluation, `configs/eval/authors_protocol.yaml`)
+        or "stochastic" (any other eta > 0).
+        """
+        sampler = self.eval_planner.sampler
+        eta = float(self.eval_eta if self.eval_eta is not None else getattr(sampler, "eta", 0.0))
+        floor = self.eval_sigma_min if self.eval_sigma_min is not None else getattr(sampler, "sigma_min_sample", None)
+        clip = self.eval_noise_clip if self.eval_noise_clip is not None else getattr(sampler, "noise_clip", None)
+        if eta <= 0:
+            name, floor, clip = "deterministic", None, None
+        elif eta == 1.0 and floor is not None and math.isclose(floor, 1e-4) and clip is not None and float(clip) == 1.0:
+            name = "authors_stochastic"
+        else:
+            name = "stochastic"
+        return {
+            "name": name,
+            "eta": eta,
+            "sigma_min": None if floor is None else float(floor),
+            "noise_clip": None if clip is None else float(clip),
+            "seed": int(self.eval_seed),
+            "guidance": bool(self.eval_guidance),
+        }
 
     def _eval_step(
         self, batch: SceneBatch, metrics: MetricCollection, guidance_cost: nn.ModuleDict | None = None
@@ -222,6 +278,10 @@ class ILModule(pl.LightningModule):
         traj, scores = self._eval_step(batch, self.test_metrics, self.test_guidance_cost)
         return {"trajectories": traj, "scores": scores}
 
+    def on_test_start(self) -> None:
+        if self.trainer.is_global_zero:
+            print(f"feax: evaluation protocol {describe_protocol(self.evaluation_protocol())}")
+
     def on_test_epoch_end(self) -> None:
         self.log_dict(self.test_metrics.compute(), sync_dist=False)
         self._log_guidance_cost("test", self.test_guidance_cost)
@@ -229,6 +289,26 @@ class ILModule(pl.LightningModule):
 
     def predict_step(self, batch: SceneBatch, batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
         return {"tokens": batch.tokens, "trajectories": self.plan(batch).cpu()}
+
+
+def describe_protocol(protocol: Mapping[str, Any]) -> str:
+    """One line for an evaluation protocol (`ILModule.evaluation_protocol`).
+
+    Example:
+        >>> describe_protocol({"name": "deterministic", "eta": 0.0, "seed": 0, "guidance": True})
+        'deterministic (DDIM eta 0, seed 0, guidance on)'
+    """
+    p = protocol
+    g = "on" if p.get("guidance") else "off"
+    if p.get("name") == "deterministic":
+        return f"deterministic (DDIM eta 0, seed {p.get('seed')}, guidance {g})"
+    clip = "none" if p.get("noise_clip") is None else f"+-{p['noise_clip']:g}"
+    floor = "none" if p.get("sigma_min") is None else f"{p['sigma_min']:g}"
+    label = "authors' stochastic" if p.get("name") == "authors_stochastic" else "stochastic"
+    return (
+        f"{label} (DDIM eta {p.get('eta', 0.0):g}, sigma floor {floor}, noise clip {clip}, seed {p.get('seed')}, "
+        f"guidance {g})"
+    )
 
 
 def _under_cli() -> bool:

@@ -21,6 +21,13 @@ class Regulariser(nn.Module, ABC):
         super().__init__()
         self.weight = float(weight)
 
+    def bind_normalizer(self, normalizer: object) -> None:
+        """Called by `DiffusionPlanner` with its `TrajectoryNormalizer` (default: ignored).
+
+        A regulariser that needs the normalised scale (e.g. the curvature regulariser's bf16
+        path) keeps a plain reference; it must not become a submodule (the state dict stays).
+        """
+
     @abstractmethod
     def forward(self, x0: Tensor, batch: SceneBatch) -> Tensor:
         """Loss value.

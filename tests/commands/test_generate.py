@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 
 import cv2
+import numpy as np
 
 from feax.cli import main
 from feax.data.scene import read_scenes
 from feax.data.synthetic.manifest import read_manifest
+from tests.geometry.test_curvature_chord import spec_reference
 
 
 def test_generate_command_writes_splits_report_and_pictures(tmp_path, capsys):
@@ -54,6 +56,22 @@ def test_generate_command_writes_splits_report_and_pictures(tmp_path, capsys):
     rep = json.loads((out / "report" / "train" / "report.json").read_text())
     assert rep["num_scenes"] == 10 and sum(d["count"] for d in rep["scene_types"].values()) == 10
     assert rep["pictures"]
+    # the experts' faithful / physical rates and the standstill share, recomputed from the stored
+    # scenes with the spec's plain-numpy reading of the estimator
+    train = [s for e in man.shards["train"] for s in read_scenes(out / e.file)]
+    flags = []
+    for s in train:
+        k, v, b = spec_reference(s.expert_future.astype(np.float64))
+        over = np.abs(k) > b
+        path = np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], s.expert_future[:, :2]]), axis=0), axis=1).sum()
+        flags.append((path < 0.5, bool(over.any()), bool((over & (v >= 0.5)).any())))
+    still, faithful, physical = (np.array(c) for c in zip(*flags))
+    got = rep["expert_curvature_percent"]
+    assert got["all"]["scenes"] == 10 and got["standstill"]["scenes"] == int(still.sum())
+    assert got["standstill"]["share"] == 100.0 * still.mean()
+    assert got["all"]["faithful"] == 100.0 * faithful.mean() and got["all"]["physical"] == 100.0 * physical.mean()
+    assert "Experts' curvature violations" in text
+    assert man.config["curvature_filter"] == "off"
     img = cv2.imread(str(out / "report" / "train" / rep["pictures"][0]))
     assert img is not None and img.ndim == 3 and img.std() > 5  # a drawing, not a blank image
 
@@ -86,3 +104,12 @@ def test_generate_into_a_folder_with_another_seed_fails_cleanly(tmp_path, capsys
     assert main(args + ["--seed", "1"]) == 0
     assert main(args + ["--seed", "2"]) == 1
     assert "seed 1" in capsys.readouterr().out
+
+
+def test_generate_into_a_folder_with_another_curvature_filter_fails_cleanly(tmp_path, capsys):
+    args = ["generate", "--out", str(tmp_path / "z"), "--train", "2", "--val", "0", "--test", "0", "--test-hard", "0"]
+    args += ["--workers", "1", "--reference-splits", "none", "--no-progress"]
+    assert main(args) == 0
+    assert main(args + ["--curvature-filter", "faithful"]) == 1
+    assert "curvature filter off" in capsys.readouterr().out
+

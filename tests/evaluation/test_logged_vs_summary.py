@@ -2,14 +2,17 @@
 the plans are scored once.
 
 The module plans known trajectories (expert, off-road swerve, into a standing car, both, a
-hairpin, a crawl) so that every failure cause, both speed buckets and both violations occur; the
-expected counts are recomputed here from the per-scene rows with plain Python.
+hairpin, a crawl, a standing plan with millimetre jitter) over scenes that include a standing
+expert and an expert on a tight arc, so that every failure cause, all three feasibility buckets and
+all four feasibility numbers occur; the expected counts are recomputed here from the per-scene
+rows with plain Python.
 """
 
 import json
 import math
 
 import lightning.pytorch as pl
+import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
@@ -36,7 +39,15 @@ def _plan(token: str, speed: float) -> torch.Tensor:
         y = torch.where(T > 2.0, -4.0 * (T - 2.0) ** 2, y)
     elif token.startswith("hairpin"):  # R = 3 m: far above the curvature bound
         x, y, h = 3 * torch.sin(T), 3 * (1 - torch.cos(T)), T
+    elif token.startswith("jitter"):  # standing, with 2 mm of jitter: faithful violation, physically fine
+        x = 0.002 * torch.sin(5 * T)
+        y = 0.002 * torch.cos(3 * T)
     return torch.stack([x, y, h], -1)
+
+
+def _arc_expert(radius: float, speed: float) -> np.ndarray:
+    phi = speed * T.numpy() / radius
+    return np.stack([radius * np.sin(phi), radius * (1 - np.cos(phi)), phi], -1).astype(np.float32)
 
 
 class PlannedModule(ILModule):
@@ -59,8 +70,36 @@ def scenes():
         ("both0", 10.0, car),
         ("hairpin0", 1.0, ()),
         ("ok2", 6.0, ()),
+        ("jitter0", 0.0, ()),  # a standing expert: the standstill bucket
+        ("jitter1", 0.0, ()),
+        ("ok3", 0.0, ()),
     ]
-    return [straight_road_scene(tok, speed=v, agents=list(a)) for tok, v, a in specs]
+    out = [straight_road_scene(tok, speed=v, agents=list(a)) for tok, v, a in specs]
+    # an expert on a 3 m arc at 1.5 m/s: it breaks the bound itself (faithful and physical)
+    out.append(straight_road_scene("ok4", speed=1.5, expert_future=_arc_expert(3.0, 1.5)))
+    return out
+
+
+def recompute_buckets(rows):
+    """Per bucket (and 'all'): scenes and the four numbers, from the CSV rows by the documented rule."""
+
+    def bucket(r):
+        if r["expert_path_m"] < 0.5:
+            return "standstill"
+        return "0-2 m/s" if r["t0_speed"] < 2.0 else ">=2 m/s"
+
+    out = {}
+    for name in ("standstill", "0-2 m/s", ">=2 m/s", "all"):
+        sel = [r for r in rows if r["valid"] and (name == "all" or bucket(r) == name)]
+        n = len(sel)
+        out[name] = {
+            "scenes": n,
+            "faithful": sum(r["curvature_violation"] for r in sel) / n,
+            "physical": sum(r["curvature_violation_physical"] for r in sel) / n,
+            "expert": sum(r["expert_curvature_violation"] for r in sel) / n,
+            "drivable": sum(r["drivable_violation"] for r in sel) / n,
+        }
+    return out
 
 
 def test_logged_metrics_equal_the_summary_and_plans_are_scored_once(tmp_path, monkeypatch):
@@ -112,13 +151,36 @@ def test_logged_metrics_equal_the_summary_and_plans_are_scored_once(tmp_path, mo
     assert v["drivable_area_count"] > 0 and v["curvature_count"] > 0
     assert logged["test/da_violation_rate"] == pytest.approx(v["drivable_area_rate"], abs=1e-6)
     assert logged["test/curvature_violation_rate"] == pytest.approx(v["curvature_rate"], abs=1e-6)
-    tags = {"0-2 m/s": "0-2mps", ">=2 m/s": "ge2mps"}
-    for b in summary["speed_buckets"]:
-        tag = tags[b["bucket"]]
-        assert b["scenes"] > 0 and logged[f"test/plans_{tag}"] == b["scenes"]
-        assert logged[f"test/curvature_violation_rate_{tag}"] == pytest.approx(
-            b["curvature_violations"] / b["scenes"], abs=1e-6
-        )
-        assert logged[f"test/drivable_violation_rate_{tag}"] == pytest.approx(
-            b["drivable_violations"] / b["scenes"], abs=1e-6
-        )
+    # the four feasibility numbers per bucket: logged == summary == recomputed from the CSV
+    ref = recompute_buckets(rows)
+    assert all(ref[b]["scenes"] > 0 for b in ref)
+    for fig in ("faithful", "physical", "expert", "drivable"):
+        assert any(ref[b][fig] > 0 for b in ("standstill", "0-2 m/s", ">=2 m/s")), fig
+    assert ref["standstill"]["faithful"] > ref["standstill"]["physical"]  # the jitter counts only faithfully
+    tags = {"standstill": "standstill", "0-2 m/s": "0-2mps", ">=2 m/s": "ge2mps", "all": "all"}
+    by = {b["bucket"]: b for b in summary["speed_buckets"]}
+    assert list(by) == ["standstill", "0-2 m/s", ">=2 m/s"]
+    for name, want in ref.items():
+        tag = tags[name]
+        assert logged[f"test/feasibility/{tag}/scenes"] == want["scenes"]
+        for fig in ("faithful", "physical", "expert", "drivable"):
+            assert logged[f"test/feasibility/{tag}/{fig}"] == pytest.approx(want[fig], abs=1e-6), (name, fig)
+        if name == "all":
+            assert v["curvature_rate"] == pytest.approx(want["faithful"])
+            assert v["curvature_physical_rate"] == pytest.approx(want["physical"])
+            assert v["expert_curvature_rate"] == pytest.approx(want["expert"])
+            assert v["drivable_area_rate"] == pytest.approx(want["drivable"])
+            continue
+        b = by[name]
+        assert b["scenes"] == want["scenes"]
+        for fig, key in (("faithful", "faithful_rate"), ("physical", "physical_rate"), ("expert", "expert_rate")):
+            assert b[key] == pytest.approx(want[fig]), (name, fig)
+        assert b["drivable_rate"] == pytest.approx(want["drivable"])
+    # the flags of the hand-made cases
+    row = {r["token"]: r for r in rows}
+    assert row["jitter0"]["curvature_violation"] and not row["jitter0"]["curvature_violation_physical"]
+    assert row["ok4"]["expert_curvature_violation"] and row["ok4"]["expert_curvature_violation_physical"]
+    assert row["hairpin0"]["curvature_violation"] and row["hairpin0"]["curvature_violation_physical"]
+    assert not row["ok0"]["expert_curvature_violation"]
+    # the protocol is named in the summary
+    assert summary["protocol"]["name"] == "deterministic"

@@ -27,7 +27,10 @@ def random_rows(n=200, seed=0, failed=5):
             nc, dac, ttc, c, ep = 1.0, 1.0, 0.0, 0.0, 0.0
         pdms = nc * dac * (5 * ep + 5 * ttc + 2 * c) / 12
         speed = float(rng.choice([0.0, 1.0, 1.999, 2.0, 7.5, 15.0]))
+        path = float(rng.choice([0.0, 0.3, 0.499, 0.5, 3.0, 30.0]))
+        bucket = "standstill" if path < 0.5 else ("0-2 m/s" if speed < 2.0 else ">=2 m/s")
         ok = i >= failed
+        curv = bool(rng.uniform() < 0.15) and ok
         rows.append(
             {
                 "token": f"tok{i:04d}",
@@ -41,10 +44,15 @@ def random_rows(n=200, seed=0, failed=5):
                 "progress_m": float(rng.uniform(0, 40)) if ok else math.nan,
                 "valid": ok,
                 "drivable_violation": bool(rng.uniform() < 0.1) and ok,
-                "curvature_violation": bool(rng.uniform() < 0.15) and ok,
+                "curvature_violation": curv,
+                "curvature_violation_physical": curv and bool(rng.uniform() < 0.5),
                 "max_abs_curvature": float(rng.uniform(0, 0.3)),
+                "expert_curvature_violation": bool(rng.uniform() < 0.1),
+                "expert_curvature_violation_physical": bool(rng.uniform() < 0.02),
                 "t0_speed": speed,
                 "speed_bucket": ev.speed_bucket(speed),
+                "expert_path_m": path,
+                "bucket": bucket,
                 "failure_cause": ev.failure_cause(nc, dac, pdms) if ok else "",
             }
         )
@@ -67,7 +75,33 @@ def recompute_from_csv(path):
     nc0 = [r for r in zero if float(r["nc"]) == 0.0]
     both = [r for r in zero if float(r["dac"]) == 0.0 and float(r["nc"]) == 0.0]
     other = [r for r in zero if float(r["dac"]) != 0.0 and float(r["nc"]) != 0.0]
+    buckets = {}
+    for name in ("standstill", "0-2 m/s", ">=2 m/s"):
+        sel = [
+            r
+            for r in ok
+            if (
+                "standstill"
+                if float(r["expert_path_m"]) < 0.5
+                else "0-2 m/s"
+                if float(r["t0_speed"]) < 2.0
+                else ">=2 m/s"
+            )
+            == name
+        ]
+        assert all(r["bucket"] == name for r in sel)
+        buckets[name] = {
+            "scenes": len(sel),
+            "curvature_violations": sum(r["curvature_violation"] == "1" for r in sel),
+            "physical_curvature_violations": sum(r["curvature_violation_physical"] == "1" for r in sel),
+            "expert_curvature_violations": sum(r["expert_curvature_violation"] == "1" for r in sel),
+            "expert_physical_curvature_violations": sum(r["expert_curvature_violation_physical"] == "1" for r in sel),
+            "drivable_violations": sum(r["drivable_violation"] == "1" for r in sel),
+        }
     return {
+        "buckets": buckets,
+        "phys_rate": sum(r["curvature_violation_physical"] == "1" for r in ok) / len(ok),
+        "expert_rate": sum(r["expert_curvature_violation"] == "1" for r in ok) / len(ok),
         "n": len(raw),
         "valid": len(ok),
         "mean": mean,
@@ -119,15 +153,17 @@ def test_summary_equals_recomputation_from_the_csv(tmp_path):
             s["violations"]["dac_zero_rate"] == pytest.approx(ref["dac0_rate"]) == pytest.approx(1 - ref["mean"]["dac"])
         )
         assert s["violations"]["curvature_rate"] == pytest.approx(ref["curv_rate"])
-        lo, hi = s["speed_buckets"]
-        assert (lo["bucket"], lo["scenes"], lo["curvature_violations"], lo["drivable_violations"]) == (
-            "0-2 m/s",
-            *ref["low"],
-        )
-        assert (hi["bucket"], hi["scenes"], hi["curvature_violations"], hi["drivable_violations"]) == (
-            ">=2 m/s",
-            *ref["high"],
-        )
+        assert s["violations"]["curvature_physical_rate"] == pytest.approx(ref["phys_rate"])
+        assert s["violations"]["expert_curvature_rate"] == pytest.approx(ref["expert_rate"])
+        assert [b["bucket"] for b in s["speed_buckets"]] == list(ref["buckets"])
+        for b in s["speed_buckets"]:
+            want = ref["buckets"][b["bucket"]]
+            assert want["scenes"] > 0 and {k: b[k] for k in want} == want, b["bucket"]
+            n = want["scenes"]
+            assert b["faithful_rate"] == pytest.approx(want["curvature_violations"] / n)
+            assert b["physical_rate"] == pytest.approx(want["physical_curvature_violations"] / n)
+            assert b["expert_rate"] == pytest.approx(want["expert_curvature_violations"] / n)
+            assert b["drivable_rate"] == pytest.approx(want["drivable_violations"] / n)
         f = s["failure_causes"]
         assert f["score_zero"] == ref["zero"] > 0
         assert (f["drivable_area"]["count"], f["collision"]["count"], f["both"]["count"], f["other"]["count"]) == (
@@ -140,7 +176,7 @@ def test_summary_equals_recomputation_from_the_csv(tmp_path):
         # exclusive parts partition the score-zero scenes (the paper's columns overlap by 'both')
         assert ref["da"] + ref["nc"] - ref["both"] + ref["other"] == ref["zero"]
     md = (tmp_path / "summary.md").read_text()
-    assert f"| {100 * ref['mean']['pdms']:.2f} |" in md and "| 0-2 m/s |" in md
+    assert f"| {100 * ref['mean']['pdms']:.2f} |" in md and "| 0-2 m/s |" in md and "| standstill |" in md
 
 
 def test_csv_round_trip_preserves_rows(tmp_path):
@@ -181,14 +217,16 @@ def test_compare_puts_runs_side_by_side(tmp_path):
     )
     lines = md.strip().splitlines()
     assert lines[0].startswith(
-        "| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | curv. viol. | curv. 0-2 m/s | curv. >=2 m/s |"
+        "| run | NC | DAC | TTC | C | EP | PDMS | DA viol. | curv. viol. | curv. phys. | curv. standstill | "
+        "curv. 0-2 m/s | curv. >=2 m/s |"
     )
     assert len(lines) == 4
     for line, s in zip(lines[2:], (a, b)):
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert cells[6] == f"{100 * s['scores']['pdms']:.2f}"
         assert cells[7] == f"{100 * s['violations']['drivable_area_rate']:.2f}"
-        assert cells[9] == str(s["speed_buckets"][0]["curvature_violations"])
+        assert cells[9] == f"{100 * s['violations']['curvature_physical_rate']:.2f}"
+        assert cells[10] == str(s["speed_buckets"][0]["curvature_violations"])
     with pytest.raises(FileNotFoundError, match="neither summary.json nor results.csv"):
         ev.load_summary(tmp_path)
 

@@ -103,12 +103,19 @@ def test_bad_shapes_are_named():
 
 # ------------------------------------------------------------------------------ the command
 def test_feasibility_command_report(tmp_path, capsys):
-    scenes = [straight_road_scene("s0"), straight_road_scene("s1", speed=3.0)]
+    # s2: a standing expert (the standstill bucket) with a standing plan jittered by 2 mm
+    scenes = [straight_road_scene("s0"), straight_road_scene("s1", speed=3.0), straight_road_scene("s2", speed=0.0)]
     write_shard(tmp_path / "scenes" / "shard.npz", scenes)
+    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
+    jitter = torch.stack([0.002 * torch.sin(5 * t), 0.002 * torch.cos(3 * t), 0 * t], -1)
     traj = torch.stack(
-        [torch.stack([plan(), plan(y_end=-3.0)]), torch.stack([plan(radius=3.0, speed=3.0), plan(speed=3.0)])]
+        [
+            torch.stack([plan(), plan(y_end=-3.0)]),
+            torch.stack([plan(radius=3.0, speed=3.0), plan(speed=3.0)]),
+            torch.stack([jitter, plan(speed=0.0)]),
+        ]
     )
-    np.savez(tmp_path / "p.npz", tokens=np.array(["s1", "s0"])[::-1].copy(), trajectories=traj.numpy())
+    np.savez(tmp_path / "p.npz", tokens=np.array(["s0", "s1", "s2"]), trajectories=traj.numpy())
     rc = main(
         [
             "feasibility",
@@ -122,21 +129,41 @@ def test_feasibility_command_report(tmp_path, capsys):
     )
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "r.csv")))
-    assert [(r["token"], r["proposal"]) for r in rows] == [("s0", "0"), ("s0", "1"), ("s1", "0"), ("s1", "1")]
+    assert [(r["token"], r["proposal"]) for r in rows] == [(f"s{i}", str(k)) for i in range(3) for k in range(2)]
     assert list(rows[0]) == [
         "token",
         "proposal",
+        "bucket",
         "max_abs_curvature",
         "curvature_violation",
+        "curvature_violation_physical",
+        "expert_curvature_violation",
+        "expert_curvature_violation_physical",
         "drivable_violation",
         "min_corner_sdf_m",
     ]
-    assert [r["curvature_violation"] for r in rows] == ["0", "0", "1", "0"]
-    assert [r["drivable_violation"] for r in rows] == ["0", "1", "1", "0"]
+    assert [r["bucket"] for r in rows] == [">=2 m/s"] * 4 + ["standstill"] * 2
+    assert [r["curvature_violation"] for r in rows] == ["0", "0", "1", "0", "1", "0"]
+    # the jitter violates only faithfully; the 3 m arc at 3 m/s also physically
+    assert [r["curvature_violation_physical"] for r in rows] == ["0", "0", "1", "0", "0", "0"]
+    assert {r["expert_curvature_violation"] for r in rows} == {"0"}
+    assert [r["drivable_violation"] for r in rows] == ["0", "1", "1", "0", "0", "0"]
     # straight plan on y = 0: corners 1.1485 m inside the right edge (y = -1.75)
     assert float(rows[0]["min_corner_sdf_m"]) == pytest.approx(1.75 - 1.1485, abs=0.2)
     assert float(rows[2]["max_abs_curvature"]) > 0.166 and float(rows[0]["max_abs_curvature"]) < 1e-4
-    assert "curvature violations 1" in capsys.readouterr().out
+    # the printed four numbers per bucket, recomputed from the CSV
+    out = capsys.readouterr().out
+    for name in ("standstill", "0-2 m/s", ">=2 m/s", "all"):
+        sel = [r for r in rows if name == "all" or r["bucket"] == name]
+        line = next(x for x in out.splitlines() if x.startswith(name + " "))
+        cells = line[len(name) :].split()
+        assert int(cells[0]) == len(sel)
+        for c, col in zip(
+            cells[1:],
+            ("curvature_violation", "curvature_violation_physical", "expert_curvature_violation", "drivable_violation"),
+        ):
+            want = 100 * sum(r[col] == "1" for r in sel) / len(sel) if sel else float("nan")
+            assert (c == "nan" and not sel) or float(c) == pytest.approx(want, abs=0.006), (name, col)
 
 
 def test_feasibility_command_missing_token(tmp_path, capsys):

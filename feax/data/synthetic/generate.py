@@ -35,11 +35,13 @@ from feax.data.synthetic.manifest import (
     write_stats,
 )
 from feax.data.synthetic.maps import HARD_RANGES, SCENE_TYPES, TRAIN_RANGES
-from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+from feax.data.synthetic.scenes import CURVATURE_FILTERS, SCENE_MIX, Rejected, generate_scene
 from feax.scoring.pdm_closed import pdm_closed_trajectory
 
 GENERATOR = "feax.data.synthetic"
-GENERATOR_VERSION = "2"  # bump whenever the same seed would give different scenes
+# bump whenever the same seed would give different scenes. 3: no curvature rejection by default
+# (the chord estimator in float64 when asked for), so the stop-and-go experts stay
+GENERATOR_VERSION = "3"
 MAX_ATTEMPTS = 40
 DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 # PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
@@ -80,7 +82,13 @@ def _one_torch_thread() -> Iterator[None]:
 
 
 def generate_shard_scenes(
-    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True
+    seed: int,
+    split: str,
+    shard: int,
+    count: int,
+    shard_size: int,
+    with_reference: bool = True,
+    curvature_filter: str = "off",
 ) -> tuple[list[Scene], int, Counter]:
     """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons.
 
@@ -116,7 +124,12 @@ def _shard_scenes(
             rng = np.random.default_rng([seed, code, slot, attempt + 1])
             try:
                 scene, _ = generate_scene(
-                    rng, token, ranges, kind=kind, log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}"
+                    rng,
+                    token,
+                    ranges,
+                    kind=kind,
+                    log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}",
+                    curvature_filter=curvature_filter,
                 )
             except Rejected as exc:
                 reasons[exc.reason] += 1
@@ -142,8 +155,10 @@ def add_reference(scenes: list[Scene], batch: int = 1) -> None:
 
 
 def _work(task: tuple) -> dict:
-    out, seed, split, shard, count, shard_size, with_reference = task
-    scenes, drafts, reasons = generate_shard_scenes(seed, split, shard, count, shard_size, with_reference)
+    out, seed, split, shard, count, shard_size, with_reference, curvature_filter = task
+    scenes, drafts, reasons = generate_shard_scenes(
+        seed, split, shard, count, shard_size, with_reference, curvature_filter
+    )
     rel = f"{split}/shard-{shard:05d}.npz"
     path = write_shard(Path(out) / rel, scenes)
     return {
@@ -167,6 +182,7 @@ def generate_dataset(
     progress: bool = True,
     reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
     on_shard: Callable[[dict], None] | None = None,
+    curvature_filter: str = "off",
 ) -> Manifest:
     """Generate (or finish generating) a dataset folder.
 
@@ -180,6 +196,8 @@ def generate_dataset(
         reference_splits: splits whose scenes get the PDM-Closed reference (scene key
             ``reference_trajectory``) at generation.
         on_shard: called with each finished shard's record (tests use it to interrupt).
+        curvature_filter: "off" (default: every expert is kept, as NAVSIM does) or "faithful"
+            (reject experts the faithful curvature definition flags; `feax.data.synthetic.scenes`).
 
     Returns:
         The final manifest (also in ``out/manifest.json``); ``out/stats.json`` holds the train
@@ -197,18 +215,28 @@ def generate_dataset(
     bad = [s for s in ref_splits if s not in SPLITS]
     if bad:
         raise ValueError(f"reference_splits: unknown split(s) {bad}; splits are {', '.join(SPLITS)}")
-    config = {"reference_splits": ref_splits, "scene_mix": _mix(), "max_attempts": MAX_ATTEMPTS}
+    if curvature_filter not in CURVATURE_FILTERS:
+        raise ValueError(f"curvature_filter must be one of {CURVATURE_FILTERS}, got {curvature_filter!r}")
+    config = {
+        "reference_splits": ref_splits,
+        "scene_mix": _mix(),
+        "max_attempts": MAX_ATTEMPTS,
+        "curvature_filter": curvature_filter,
+    }
     old = read_manifest(out)
     if old is not None and (
         old.seed != seed
         or old.generator_version != GENERATOR_VERSION
         or old.shard_size != shard_size
         or old.config.get("reference_splits") != ref_splits
+        or old.config.get("curvature_filter", "off") != curvature_filter
     ):
         raise DatasetIntegrityError(
             f"{out}: holds a dataset with seed {old.seed}, generator version {old.generator_version}, shard size "
-            f"{old.shard_size}, reference splits {old.config.get('reference_splits')}; asked for seed {seed}, version "
-            f"{GENERATOR_VERSION}, shard size {shard_size}, reference splits {ref_splits}: use another --out folder or delete this one"
+            f"{old.shard_size}, reference splits {old.config.get('reference_splits')}, curvature filter "
+            f"{old.config.get('curvature_filter', 'off')}; asked for seed {seed}, version {GENERATOR_VERSION}, shard size "
+            f"{shard_size}, reference splits {ref_splits}, curvature filter {curvature_filter}: use another --out folder "
+            "or delete this one"
         )
     man = Manifest(
         GENERATOR,
@@ -230,7 +258,11 @@ def generate_dataset(
                 p = out / e.file
                 if want == e.count and p.exists() and sha256_file(p) == e.sha256:
                     done[(split, k)] = e
-    todo = [(str(out), seed, s, k, c, shard_size, s in ref_splits) for s, k, c in plan if (s, k) not in done]
+    todo = [
+        (str(out), seed, s, k, c, shard_size, s in ref_splits, curvature_filter)
+        for s, k, c in plan
+        if (s, k) not in done
+    ]
 
     def record(split: str, k: int, e: ShardEntry) -> None:
         done[(split, k)] = e

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from feax.data.scene import Scene
-from feax.geometry.curvature import curvature_profile
+from feax.geometry.curvature import PHYSICAL_MIN_SPEED_MPS, STANDSTILL_PATH_M, curvature_profile
 from feax.geometry.se2 import box_corners_np
 from feax.types import PACIFICA, AgentType, PolygonType
 
@@ -113,6 +113,9 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
       ahead turns faster than 1/50 m (heading change over any 10 m of arc > 0.2 rad).
     - ``stop_or_brake``: the expert, moving at t0 (> 1 m/s), comes to < 0.5 m/s within 4 s, or
       loses >= 2 m/s within some 1 s window (strong deceleration).
+    - ``curvature_faithful`` / ``curvature_physical``: the expert's curvature flags as the
+      evaluation reports them (the shared float64 estimator; physical ignores points slower
+      than 0.5 m/s); ``standstill``: the expert moves less than 0.5 m in 4 s.
     """
 
     fut = scene.expert_future.astype(np.float64)
@@ -120,7 +123,8 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
     pts = np.concatenate([[[0.0, 0.0]], fut[:, :2]])
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     path_len = float(seg.sum())
-    prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
+    # the stored (float32) future, as the evaluation reads it
+    prof = curvature_profile(torch.from_numpy(scene.expert_future.astype(np.float32))[None])
     speeds = np.concatenate([[v0], seg / 0.5])
     stop = v0 > 1.0 and speeds[1:].min() < 0.5
     brake = bool((speeds[:-2] - speeds[2:]).max(initial=0.0) >= 2.0)
@@ -141,7 +145,34 @@ def scene_statistics(scene: Scene) -> dict[str, float]:
         "num_agents": float(scene.num_agents),
         "turn_or_tight_curve": float(tight or cmd in (0, 2)),
         "stop_or_brake": float(stop or brake),
+        "curvature_faithful": float(prof.violation[0]),
+        "curvature_physical": float(prof.violates(PHYSICAL_MIN_SPEED_MPS)[0]),
+        "standstill": float(path_len < STANDSTILL_PATH_M),
     }
+
+
+def _expert_curvature(stats: list[dict[str, float]], v0: np.ndarray) -> dict[str, dict[str, float]]:
+    """Experts' faithful and physical curvature-violation rates (%) and scene shares per bucket
+    (standstill, then t0 0-2 / >= 2 m/s for the moving experts) and over all scenes."""
+    still = np.array([bool(s["standstill"]) for s in stats], bool)
+    faithful = np.array([bool(s["curvature_faithful"]) for s in stats], bool)
+    physical = np.array([bool(s["curvature_physical"]) for s in stats], bool)
+    n = max(1, len(stats))
+    out = {}
+    for name, mask in (
+        ("standstill", still),
+        ("0-2 m/s", ~still & (v0 < 2.0)),
+        (">=2 m/s", ~still & (v0 >= 2.0)),
+        ("all", np.ones(len(stats), bool)),
+    ):
+        k = int(mask.sum())
+        out[name] = {
+            "scenes": k,
+            "share": 100.0 * k / n,
+            "faithful": 100.0 * float(faithful[mask].mean()) if k else float("nan"),
+            "physical": 100.0 * float(physical[mask].mean()) if k else float("nan"),
+        }
+    return out
 
 
 def _hist(values: Sequence[float] | np.ndarray, edges: Sequence[float]) -> list[tuple[str, int]]:
@@ -190,6 +221,7 @@ def build_report(
             "mean": float(np.mean([s["num_agents"] for s in stats])) if stats else 0.0,
             "hist": _hist([s["num_agents"] for s in stats], [0, 1, 3, 5, 10, 20, 40, 80, 160, 400]),
         },
+        "expert_curvature_percent": _expert_curvature(stats, v),
         "situations_percent": {
             "turn_or_curve_tighter_than_50m": 100.0 * sum(turn) / n,
             "stop_or_strong_deceleration": 100.0 * sum(stop) / n,
@@ -231,6 +263,17 @@ def format_report(rep: dict) -> str:
     ):
         lines += ["", f"{title}: mean {rep[key]['mean']:.2f}", "", "| bin | count |", "|---|---|"]
         lines += [f"| {b} | {c} |" for b, c in rep[key]["hist"]]
+    if "expert_curvature_percent" in rep:
+        lines += [
+            "",
+            "Experts' curvature violations (the evaluation's definitions: faithful = any point above the adaptive "
+            "bound; physical = points slower than 0.5 m/s ignored; standstill = the expert moves < 0.5 m in 4 s):",
+            "",
+            "| bucket | scenes | % of scenes | faithful % | physical % |",
+            "|---|---|---|---|---|",
+        ]
+        for k, d in rep["expert_curvature_percent"].items():
+            lines.append(f"| {k} | {d['scenes']} | {d['share']:.1f} | {d['faithful']:.2f} | {d['physical']:.2f} |")
     lines += ["", "| t0 speed bucket | scenes | mean max curvature (1/m) | p95 | max |", "|---|---|---|---|---|"]
     for k, d in rep["max_expert_curvature_per_speed_bucket"].items():
         lines.append(f"| {k} | {d['count']} | {d['mean']:.4f} | {d['p95']:.4f} | {d['max']:.4f} |")

@@ -3,8 +3,16 @@
 `generate_scene(seed_seq, token, ranges)` draws a scene type, builds its map, places traffic for
 the situation (lead vehicles that brake or stand, queues, oncoming and crossing traffic, parked
 cars, cones, crossing pedestrians), drives the expert, checks it (footprint inside the drivable
-area at every 10 Hz step, curvature within the adaptive bound, no collision) and returns the
-scene in the t0 rear-axle frame, or None when the expert breaks a check (the caller redraws).
+area at every 10 Hz step, no collision and, when `curvature_filter` asks, curvature within the
+adaptive bound) and returns the scene in the t0 rear-axle frame, or raises `Rejected` when the
+expert breaks a check (the caller redraws).
+
+The curvature filter is off by default (`CURVATURE_FILTERS`): NAVSIM keeps every expert, and
+the paper's faithful definition flags about 10 % of unfiltered synthetic experts (almost all
+at points slower than 0.5 m/s: starts, stops, slow turns), so a filter would drop exactly the
+stop-and-go scenes the feasibility report is about and make the expert's own rate 0 by
+construction. ``"faithful"`` rejects what the metric flags: the shared float64 estimator on the
+future as it is stored (float32).
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ from feax.geometry.se2 import boxes_overlap_np, poses_to_rel_np, rotate_np, to_r
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
 
 # scene type -> probability (the mix is tuned so the benchmark discriminates; see docs/synthetic.md)
+CURVATURE_FILTERS = ("off", "faithful")  # the generator's curvature rejection; "off" is the default
 SCENE_MIX = {
     "straight": 0.12,
     "curve": 0.18,
@@ -204,9 +213,11 @@ def generate_scene(
     kind: str | None = None,
     log_name: str = "",
     lead: str | None = None,
+    curvature_filter: str = "off",
 ) -> tuple[Scene, SceneInfo]:
     """Draw one scene (of type `kind` and lead situation `lead` when given, else drawn from the
-    mix); raises `Rejected` when the expert breaks a check.
+    mix); raises `Rejected` when the expert breaks a check (`curvature_filter`: "off", the
+    default, or "faithful", see the module docstring).
 
     The steps, in the order they draw from `rng` (the order is part of the seed contract):
     :func:`_drive` (map, traffic, pedestrians, the expert), :func:`_agents` (movers, parked,
@@ -216,7 +227,7 @@ def generate_scene(
     d = _drive(rng, ranges, kind, lead)
     agents = _agents(rng, d)
     frame = _to_t0_frame(d)
-    prof = _check_expert(frame)
+    prof = _check_expert(frame, curvature_filter)
     return _assemble(rng, token, log_name, d, agents, frame, prof)
 
 
@@ -447,14 +458,19 @@ def _to_t0_frame(d: _Drive) -> _Frame:
     return _Frame(origin, ego_local, polys, ptypes, pids)
 
 
-def _check_expert(frame: _Frame):
-    """Checks on the expert: footprint on the drivable area at every 10 Hz step up to 4 s, and
-    the 2 Hz future within the adaptive curvature bound; returns the curvature profile."""
+def _check_expert(frame: _Frame, curvature_filter: str = "off"):
+    """Checks on the expert: footprint on the drivable area at every 10 Hz step up to 4 s and,
+    with curvature_filter "faithful", the 2 Hz future within the adaptive curvature bound;
+    returns the curvature profile."""
+    if curvature_filter not in CURVATURE_FILTERS:
+        raise ValueError(f"curvature_filter must be one of {CURVATURE_FILTERS}, got {curvature_filter!r}")
     drivable = [p for p, t in zip(frame.polys, frame.ptypes) if t in PolygonType.DRIVABLE]
     _check_drivable(frame.ego_local[: LAST_CHECK_INDEX + 1], drivable)
     fut = frame.ego_local[FUTURE_INDICES]
+    # the future as it is stored (float32), through the metric's float64 estimator: a kept
+    # expert never violates when the report measures it
     prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
-    if bool(prof.violation.any()):
+    if curvature_filter == "faithful" and bool(prof.violation.any()):
         raise Rejected("curvature")
     return prof
 

@@ -174,11 +174,27 @@ def test_expert_footprint_stays_in_the_drivable_area_at_every_10hz_step(scenes_b
                     assert area.contains(Point(corner)), f"{kind} {scene.token}: corner {corner} off the drivable area"
 
 
-def test_expert_curvature_is_within_the_adaptive_bound(scenes_by_type):
-    for kind, got in scenes_by_type.items():
-        for scene, _info in got:
-            prof = curvature_profile(torch.from_numpy(scene.expert_future)[None])
-            assert not bool(prof.violation.any()), f"{kind} {scene.token}"
+def test_curvature_filter_rejects_exactly_the_experts_the_metric_flags():
+    # the same drafts (same seeds) without and with the filter: "faithful" rejects a draft iff its
+    # stored expert violates under the evaluation's estimator; "off" (the default) keeps it
+    torch.set_num_threads(1)
+    flagged = 0
+    for i in range(30):
+        kept, _ = generate_scene(np.random.default_rng([7, i]), f"i{i}", TRAIN_RANGES, kind="intersection")
+        violates = bool(curvature_profile(torch.from_numpy(kept.expert_future)[None]).violation[0])
+        flagged += violates
+        try:
+            filtered, _ = generate_scene(
+                np.random.default_rng([7, i]), f"i{i}", TRAIN_RANGES, kind="intersection", curvature_filter="faithful"
+            )
+        except Rejected as exc:
+            assert violates and exc.reason == "curvature", i
+            continue
+        assert not violates
+        np.testing.assert_array_equal(filtered.expert_future, kept.expert_future)
+    assert flagged > 0  # unfiltered intersection experts do break the bound (slow turns, stops)
+    with pytest.raises(ValueError, match="curvature_filter"):
+        generate_scene(np.random.default_rng(0), "x", TRAIN_RANGES, kind="straight", curvature_filter="strict")
 
 
 def test_expert_never_collides(scenes_by_type):
