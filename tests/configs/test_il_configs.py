@@ -150,8 +150,24 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
         "test/ep",
         "test/da_violation_rate",
         "test/curvature_violation_rate",
+        *(
+            f"test/feasibility/{b}/{f}"
+            for b in ("standstill", "0-2mps", "ge2mps", "all")
+            for f in ("faithful", "physical", "expert", "drivable")
+        ),
     ):
         assert key in printed, key
+    assert "feax: evaluation protocol deterministic (DDIM eta 0, seed 0" in printed
+    assert "| bucket | scenes | curv. faithful | curv. physical | expert curv. | DA viol. |" in printed
+    # the authors' protocol as an overlay: stochastic, named in the output and in summary.json
+    assert main(test_args[:3] + ["--config", str(CONFIGS / "eval" / "authors_protocol.yaml")] + test_args[3:]) == 0
+    printed = capsys.readouterr().out
+    assert "evaluation protocol authors' stochastic (DDIM eta 1, sigma floor 0.0001, noise clip +-1, seed 0" in printed
+    summaries = sorted((tmp_path / "run").glob("version_*/evaluation/summary.json"), key=lambda p: p.stat().st_mtime)
+    import json
+
+    assert json.loads(summaries[-1].read_text())["protocol"]["name"] == "authors_stochastic"
+    assert json.loads(summaries[-2].read_text())["protocol"]["name"] == "deterministic"
     a = ILModule.load_from_checkpoint(last, map_location="cpu")
     b = ILModule.load_from_checkpoint(last, map_location="cpu")
     a.eval(), b.eval()
