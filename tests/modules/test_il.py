@@ -76,9 +76,10 @@ def test_planning_score_expert_vs_off_road():
     full = coll.compute()
     assert full["val/da_violation_rate"].item() == pytest.approx(0.5)
     assert full["val/curvature_violation_rate"].item() == pytest.approx(0.0)
-    assert full["val/plans_ge2mps"].item() == 2 and full["val/drivable_violation_rate_ge2mps"].item() == pytest.approx(
-        0.5
-    )
+    assert full["val/feasibility/ge2mps/scenes"].item() == 2
+    assert full["val/feasibility/ge2mps/drivable"].item() == pytest.approx(0.5)
+    assert full["val/feasibility/ge2mps/faithful"].item() == 0.0 and full["val/feasibility/all/expert"].item() == 0.0
+    assert full["val/feasibility/standstill/scenes"].item() == 0
 
 
 def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_path):
