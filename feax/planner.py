@@ -131,7 +131,7 @@ class DiffusionPlanner(nn.Module):
         self.schedule = NoiseSchedule(schedule, num_train_timesteps)
         self.inference_timesteps = ts
         self.normalizer = TrajectoryNormalizer(normalization, x_range, y_range, heading_range)
-        for reg in self.regularisers:
+        for reg in regularisers or []:
             reg.bind_normalizer(self.normalizer)  # e.g. the curvature regulariser's bf16 path
         self.clamp_x0 = clamp_x0
         self.guidance_schedule = guidance_schedule
@@ -214,19 +214,33 @@ class DiffusionPlanner(nn.Module):
         return x.clamp(-1.0, 1.0) if self.clamp_x0 else x
 
     # ------------------------------------------------------------------------------ sampling
-    def initial_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0, *, steps: bool = False):
-        """x_T (and, with `steps`, the noise of every stochastic step) drawn per scene from a
-        generator seeded by (seed, scene token).
+    def initial_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0) -> Tensor:
+        """x_T drawn per scene from a generator seeded by (seed, scene token).
 
         The noise of a scene depends only on its token and `seed`, not on its batch or process, so
-        evaluation gives the same samples however the data is batched or sharded, for a
-        deterministic and for a stochastic sampler alike. x_T is drawn first, so it is the same
-        with and without `steps`.
+        evaluation gives the same samples however the data is batched or sharded.
 
         Returns:
-            (B, G, H, 3) standard normal x_T on the batch's device; with `steps`, also the
-            (B, G, K, H, 3) step noise of the K inference steps.
+            (B, G, H, 3) standard normal noise on the batch's device.
         """
+        return self._seeded_noise(batch, num_samples, seed, steps=False)[0]
+
+    def chain_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0) -> tuple[Tensor, Tensor]:
+        """x_T and the noise of every stochastic step, drawn per scene like `initial_noise`.
+
+        x_T is drawn first from the scene's generator, so it equals `initial_noise`; a stochastic
+        evaluation then does not depend on batching either.
+
+        Returns:
+            (B, G, H, 3) x_T and (B, G, K, H, 3) step noise (K inference steps), standard normal.
+        """
+        x_T, steps = self._seeded_noise(batch, num_samples, seed, steps=True)
+        assert steps is not None  # asked for
+        return x_T, steps
+
+    def _seeded_noise(
+        self, batch: SceneBatch, num_samples: int, seed: int, steps: bool
+    ) -> tuple[Tensor, Tensor | None]:
         K = len(self.inference_timesteps)
         xs, ns = [], []
         for tok in batch.tokens:
@@ -234,8 +248,7 @@ class DiffusionPlanner(nn.Module):
             xs.append(torch.randn(num_samples, self.horizon, 3, generator=g))
             if steps:
                 ns.append(torch.randn(num_samples, K, self.horizon, 3, generator=g))
-        x_T = torch.stack(xs).to(batch.device)
-        return (x_T, torch.stack(ns).to(batch.device)) if steps else x_T
+        return torch.stack(xs).to(batch.device), (torch.stack(ns).to(batch.device) if steps else None)
 
     def _loop(
         self,
@@ -349,7 +362,7 @@ class DiffusionPlanner(nn.Module):
             eta: sampler stochasticity override (DDIM: 0 deterministic).
             guidance: apply the guidance operators on the steps `guidance_schedule` selects.
             step_noise: (B, G, K, H, 3) explicit standard normal noise of the K stochastic steps
-                (e.g. `initial_noise(..., steps=True)`); ignored by deterministic steps.
+                (e.g. `chain_noise`); ignored by deterministic steps.
             sigma_min, noise_clip: per-call sigma floor and noise clip of stochastic steps
                 (`DDIMSampler.step`; None: the sampler's own). The authors evaluate with 1e-4 / 1.
 

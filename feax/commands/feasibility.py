@@ -123,16 +123,15 @@ def write_csv(path: Path, rows: list[tuple]) -> None:
             w.writerow([r[0], r[1], r[2], f"{r[3]:.6g}", *r[4:9], f"{r[9]:.4f}"])
 
 
-def bucket_summary(rows: list[tuple]) -> list[tuple[str, int, float, float, float, float]]:
-    """(bucket, proposals, faithful %, physical %, expert %, drivable %) per bucket, then "all"."""
+def bucket_summary(rows: list[tuple]) -> list[tuple[str, int, list[float]]]:
+    """(bucket, proposals, [faithful %, physical %, expert %, drivable %]) per bucket, then "all"."""
     from feax.metrics.functional import feasibility_bucket_labels  # startup
 
     out = []
     for name in [*feasibility_bucket_labels(), "all"]:
         sel = [r for r in rows if name == "all" or r[2] == name]
         n = len(sel)
-        pct = [100.0 * sum(r[c] for r in sel) / n if n else float("nan") for c in (4, 5, 6, 8)]
-        out.append((name, n, *pct))
+        out.append((name, n, [100.0 * sum(r[c] for r in sel) / n if n else float("nan") for c in (4, 5, 6, 8)]))
     return out
 
 
@@ -159,6 +158,6 @@ def run(args: argparse.Namespace) -> int:
     write_csv(args.out, rows)
     print(f"{len(rows)} proposals of {len(tokens)} scenes -> {args.out}")
     print("bucket        proposals  curv. faithful %  curv. physical %  expert curv. %  DA viol. %")
-    for name, n, faithful, physical, expert, drivable in bucket_summary(rows):
+    for name, n, (faithful, physical, expert, drivable) in bucket_summary(rows):
         print(f"{name:<12} {n:10d} {faithful:17.2f} {physical:17.2f} {expert:15.2f} {drivable:11.2f}")
     return 0

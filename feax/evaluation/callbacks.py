@@ -200,7 +200,8 @@ class ResultsWriter(pl.Callback):
         rows = [rows[i] for i in keep]
         out = self.resolve_dir(trainer)
         name = self.name or _run_name(trainer, out)
-        protocol = pl_module.evaluation_protocol() if hasattr(pl_module, "evaluation_protocol") else None
+        describe = getattr(pl_module, "evaluation_protocol", None)
+        protocol = describe() if callable(describe) else None
         self.summary = write_run(
             out, rows, plans=all_plans, name=name, speed_edges=self.speed_edges, plots=self.plots, protocol=protocol
         )

@@ -215,13 +215,11 @@ def resolve_dtype(dtype: torch.dtype | str) -> torch.dtype:
     Raises:
         ValueError: for any other dtype (half precision is no curvature precision).
     """
-    if isinstance(dtype, str):
-        dtype = {"float32": torch.float32, "fp32": torch.float32, "float64": torch.float64, "fp64": torch.float64}.get(
-            dtype, dtype
-        )
-    if dtype not in (torch.float32, torch.float64):
+    names = {"float32": torch.float32, "fp32": torch.float32, "float64": torch.float64, "fp64": torch.float64}
+    out = names.get(dtype) if isinstance(dtype, str) else dtype
+    if out not in (torch.float32, torch.float64):
         raise ValueError(f"curvature dtype must be float32 or float64, got {dtype!r}")
-    return dtype  # type: ignore[return-value]
+    return out
 
 
 def _drop_first(p: CurvatureProfile) -> CurvatureProfile:

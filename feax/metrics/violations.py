@@ -262,6 +262,12 @@ class FeasibilityByBucket(Metric):
     higher_is_better = False
     full_state_update = False
     FIGURES = ("faithful", "physical", "expert", "expert_physical", "drivable")
+    scenes: Tensor  # (num_buckets,) int64 states: valid plans, then one per figure
+    faithful: Tensor
+    physical: Tensor
+    expert: Tensor
+    expert_physical: Tensor
+    drivable: Tensor
 
     def __init__(self, edges: Sequence[float] = SPEED_BUCKETS_MPS, dt: float = POSE_DT, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -302,9 +308,10 @@ class FeasibilityByBucket(Metric):
 
     def compute(self) -> dict[str, Tensor]:
         out: dict[str, Tensor] = {}
-        tags = [bucket_tag(b) for b in self.bucket_names] + ["all"]
-        for i, tag in enumerate(tags):
-            pick = (lambda t: t.sum()) if tag == "all" else (lambda t, i=i: t[i])
+        tags = [bucket_tag(b) for b in self.bucket_names]
+        # per bucket, then "all" (the sums over the buckets)
+        columns = [(tag, lambda t, i=i: t[i]) for i, tag in enumerate(tags)] + [("all", lambda t: t.sum())]
+        for tag, pick in columns:
             n = pick(self.scenes)
             out[f"feasibility/{tag}/scenes"] = n.float()
             for name in self.FIGURES:

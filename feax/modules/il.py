@@ -190,10 +190,11 @@ class ILModule(pl.LightningModule):
         """(B, G, H, 3) evaluation samples in metres, from per-token seeded noise."""
         planner = self.eval_planner
         G = num_samples or self.eval_num_samples
+        steps: Tensor | None = None
         if self.evaluation_protocol()["eta"] > 0:
-            noise, steps = planner.initial_noise(batch, G, self.eval_seed, steps=True)
+            noise, steps = planner.chain_noise(batch, G, self.eval_seed)
         else:
-            noise, steps = planner.initial_noise(batch, G, self.eval_seed), None
+            noise = planner.initial_noise(batch, G, self.eval_seed)
         return planner.sample(
             batch,
             G,

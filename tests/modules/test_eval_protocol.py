@@ -64,7 +64,7 @@ def test_the_protocol_is_named():
 def test_step_noise_shape_is_checked():
     m = module(**AUTHORS)
     batch = collate_scenes(scenes())
-    x_T, steps = m.planner.initial_noise(batch, 1, 0, steps=True)
+    x_T, steps = m.planner.chain_noise(batch, 1, 0)
     torch.testing.assert_close(x_T, m.planner.initial_noise(batch, 1, 0), rtol=0, atol=0)  # x_T drawn first
     assert steps.shape == (3, 1, len(m.planner.inference_timesteps), 8, 3)
     with pytest.raises(ValueError, match="step_noise must have shape"):

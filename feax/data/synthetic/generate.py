@@ -96,11 +96,11 @@ def generate_shard_scenes(
     computed the same way in and out of a pool; the caller's thread count is restored after.
     """
     with _one_torch_thread():
-        return _shard_scenes(seed, split, shard, count, shard_size, with_reference)
+        return _shard_scenes(seed, split, shard, count, shard_size, with_reference, curvature_filter)
 
 
 def _shard_scenes(
-    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool
+    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool, curvature_filter: str
 ) -> tuple[list[Scene], int, Counter]:
     ranges = _ranges(split)
     kinds = list(SCENE_MIX)
