@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import importlib
 import io
+import math
 import os
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from feax.data.limits import ReadLimits, clip_text, read_limits, text_problem
+from feax.data.npz import ArrayHeader, NpzFormatError, load_npz
 from feax.data.proposals import ProposalsFormatError, read_proposals  # noqa: F401  (their old home)
 from feax.io import atomic_open
 from feax.types import NUM_AGENT_STEPS, NUM_HISTORY, NUM_POSES, AgentType, PolygonType
@@ -28,7 +31,8 @@ FORMAT_VERSION = 1
 
 
 class SceneFormatError(ValueError):
-    """A scene file breaks the format. The message names file, token and key."""
+    """A scene file breaks the format. The message names file, token and key, and shows at most
+    80 characters of any text taken from the file (`feax.data.limits.clip_text`)."""
 
     def __init__(self, file: str | os.PathLike | None, token: str | None, key: str | None, problem: str) -> None:
         self.file = None if file is None else str(file)
@@ -37,10 +41,15 @@ class SceneFormatError(ValueError):
         self.problem = problem
         where = [
             f"file {self.file}" if self.file else None,
-            f"token {token}" if token else None,
-            f"key {key!r}" if key else None,
+            f"token {clip_text(token)}" if token else None,
+            f"key {clip_text(key)!r}" if key else None,
         ]
         super().__init__(": ".join([", ".join(w for w in where if w), problem]) if any(where) else problem)
+
+
+class SceneLimitError(SceneFormatError):
+    """A scene holds a size or value outside the reader's limits or physical ranges
+    (`feax.data.limits.ReadLimits`): too many agents, a position 2 km away, a speed of 150 m/s."""
 
 
 # key -> (dtype, shape); letters are ragged sizes checked for consistency
@@ -153,9 +162,11 @@ class Scene:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> "Scene":
+    def from_arrays(
+        cls, arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None, limits: ReadLimits | None = None
+    ) -> "Scene":
         """Validate a key -> array mapping and build a Scene (raises SceneFormatError)."""
-        validate_arrays(arrays, file)
+        validate_arrays(arrays, file, limits)
         kw: dict[str, Any] = {}
         for f in fields(cls):
             if f.name not in arrays:
@@ -181,15 +192,58 @@ def _check_dtype(arr: np.ndarray, dtype: str) -> bool:
     return arr.dtype == np.dtype(dtype)
 
 
-def validate_arrays(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None) -> None:
-    """Check one scene's arrays against the format; raise SceneFormatError on the first problem."""
+# ragged size letter -> the ReadLimits field bounding it
+_SIZE_LIMITS = {
+    "V": "max_polygon_vertices",
+    "P": "max_polygons",
+    "R": "max_route_lanes",
+    "L": "max_centerline",
+    "N": "max_agents",
+}
+# (key, columns) of the positions and headings every range check covers
+_POSES = ("ego_history", "expert_future", "centerline", "reference_trajectory")
+
+
+def _shape_problem(
+    shape: tuple[int, ...], spec_shape: tuple, limits: ReadLimits, sizes: dict[str, int]
+) -> tuple[str, bool] | None:
+    """Why a (single-scene) `shape` breaks the format's `spec_shape` or a size limit, and whether
+    it is a limit (None when it is fine). Records the ragged sizes in `sizes`."""
+    shown = clip_text(str(shape))
+    if len(shape) != len(spec_shape):
+        return f"shape {shown} but the format requires {len(spec_shape)} dimensions {spec_shape}", False
+    for dim, want in zip(shape, spec_shape):
+        if isinstance(want, int):
+            if dim != want:
+                return f"shape {shown} but the format requires {spec_shape}", False
+            continue
+        letter, extra = (want[0], 1) if want.endswith("+1") else (want, 0)
+        got = dim - extra
+        if got < 0:
+            return f"shape {shown}: needs at least {extra} entries", False
+        name = _SIZE_LIMITS[letter]
+        if got > getattr(limits, name):
+            return f"shape {shown}: {letter} = {got} is over the limit {name} = {getattr(limits, name)}", True
+        if letter in sizes and sizes[letter] != got:
+            return f"shape {shown} disagrees with the other keys' size {letter} = {sizes[letter]}", False
+        sizes[letter] = got
+    return None
+
+
+def validate_arrays(
+    arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None, limits: ReadLimits | None = None
+) -> None:
+    """Check one scene's arrays against the format, the reader's limits and the physical ranges
+    (`feax.data.limits.ReadLimits`); raise SceneFormatError (SceneLimitError for a limit or
+    range) on the first problem, naming file, token and key."""
+    limits = limits or read_limits()
     token = None
     if "token" in arrays:
         t = np.asarray(arrays["token"])
         token = str(t) if t.shape == () else None
 
-    def fail(key: str | None, problem: str) -> None:
-        raise SceneFormatError(file, token, key, problem)
+    def fail(key: str | None, problem: str, limit: bool = False) -> None:
+        raise (SceneLimitError if limit else SceneFormatError)(file, token, key, problem)
 
     sizes: dict[str, int] = {}
     for key, (dtype, shape) in list(_SPEC.items()) + list(_OPTIONAL.items()):
@@ -199,25 +253,17 @@ def validate_arrays(arrays: dict[str, np.ndarray], file: str | os.PathLike | Non
             continue
         arr = np.asarray(arrays[key])
         if not _check_dtype(arr, dtype):
-            fail(key, f"dtype {arr.dtype} but the format requires {dtype}")
-        if arr.ndim != len(shape):
-            fail(key, f"shape {arr.shape} but the format requires {len(shape)} dimensions {shape}")
-        for dim, want in zip(arr.shape, shape):
-            if isinstance(want, int):
-                if dim != want:
-                    fail(key, f"shape {arr.shape} but the format requires {shape}")
-            else:
-                letter, extra = (want[0], 1) if want.endswith("+1") else (want, 0)
-                got = dim - extra
-                if got < 0:
-                    fail(key, f"shape {arr.shape}: needs at least {extra} entries")
-                if letter in sizes and sizes[letter] != got:
-                    fail(key, f"shape {arr.shape} disagrees with the other keys' size {letter} = {sizes[letter]}")
-                sizes[letter] = got
-        if dtype == "float32" and key in _SPEC and not np.isfinite(arr).all():
-            fail(key, "non-finite value (NaN or inf) in a required float key")
-        if key == "reference_trajectory" and not np.isfinite(arr).all():
-            fail(key, "non-finite value (NaN or inf)")
+            fail(key, f"dtype {clip_text(str(arr.dtype))} but the format requires {dtype}")
+        bad = _shape_problem(arr.shape, shape, limits, sizes)
+        if bad:
+            fail(key, *bad)
+        if dtype == "float32" and key != "speed_limit" and not np.isfinite(arr).all():
+            fail(key, "non-finite value (NaN or inf)" + (" in a required float key" if key in _SPEC else ""))
+        if dtype == "str":
+            for i, text in enumerate(arr.reshape(-1).tolist()):
+                why = text_problem(text, limits.max_text_chars, allow_empty=key != "token")
+                if why:
+                    fail(key, ("the text" if arr.ndim == 0 else f"entry {i}") + " " + why, True)
     if int(arrays["format_version"]) != FORMAT_VERSION:
         fail("format_version", f"version {int(arrays['format_version'])} is not supported (expected {FORMAT_VERSION})")
 
@@ -233,33 +279,193 @@ def validate_arrays(arrays: dict[str, np.ndarray], file: str | os.PathLike | Non
     if np.any(counts < 3):
         i = int(np.flatnonzero(counts < 3)[0])
         fail("polygon_offsets", f"polygon {i} has {int(counts[i])} vertices (at least 3 required)")
-    ptypes = np.asarray(arrays["polygon_types"])
-    bad = (ptypes < 0) | (ptypes >= len(PolygonType.NAMES))
-    if bad.any():
+    padded = len(counts) * int(counts.max(initial=0))
+    if padded > limits.max_padded_polygon_vertices:
         fail(
-            "polygon_types", f"unknown polygon type code {int(ptypes[bad][0])} (valid: 0..{len(PolygonType.NAMES) - 1})"
+            "polygon_offsets",
+            f"{len(counts)} polygons padded to the largest ring of {int(counts.max())} vertices make {padded} "
+            f"(limit max_padded_polygon_vertices = {limits.max_padded_polygon_vertices})",
+            True,
+        )
+    ptypes = np.asarray(arrays["polygon_types"])
+    bad_types = (ptypes < 0) | (ptypes >= len(PolygonType.NAMES))
+    if bad_types.any():
+        fail(
+            "polygon_types",
+            f"unknown polygon type code {int(ptypes[bad_types][0])} (valid: 0..{len(PolygonType.NAMES) - 1})",
         )
     atypes = np.asarray(arrays["agent_types"])
-    bad = (atypes < 0) | (atypes >= len(AgentType.NAMES))
-    if bad.any():
-        fail("agent_types", f"unknown agent type code {int(atypes[bad][0])} (valid: 0..{len(AgentType.NAMES) - 1})")
+    bad_types = (atypes < 0) | (atypes >= len(AgentType.NAMES))
+    if bad_types.any():
+        fail(
+            "agent_types", f"unknown agent type code {int(atypes[bad_types][0])} (valid: 0..{len(AgentType.NAMES) - 1})"
+        )
     lane_ids = set(np.asarray(arrays["polygon_ids"])[np.isin(ptypes, PolygonType.LANES)].tolist())
     for rid in np.asarray(arrays["route_lane_ids"]).tolist():
         if rid not in lane_ids:
             fail("route_lane_ids", f"route lane id {rid} names no LANE / LANE_CONNECTOR polygon")
+    _check_ranges(arrays, fail, limits)
+
+
+def _check_ranges(arrays: dict[str, np.ndarray], fail: Callable[..., None], limits: ReadLimits) -> None:
+    """The physical ranges consumers assume (`validate_arrays` has checked dtypes and shapes)."""
+
+    def within(key: str, xy: np.ndarray) -> None:
+        if xy.size:
+            d = np.hypot(xy[..., 0].astype(np.float64), xy[..., 1].astype(np.float64))
+            if d.max() > limits.max_distance_m:
+                fail(
+                    key,
+                    f"a position {d.max():.4g} m from the ego (limit max_distance_m = {limits.max_distance_m:g})",
+                    True,
+                )
+
+    def headings(key: str, h: np.ndarray) -> None:
+        if h.size and np.abs(h).max() > limits.max_heading_rad:
+            fail(
+                key,
+                f"a heading of {float(h.flat[np.abs(h).argmax()]):.4g} rad (limit max_heading_rad = "
+                f"{limits.max_heading_rad:.4g})",
+                True,
+            )
+
+    def magnitude(key: str, v: np.ndarray, limit: float, name: str, unit: str) -> None:
+        if v.size:
+            m = np.hypot(v[..., 0].astype(np.float64), v[..., 1].astype(np.float64))
+            if m.max() >= limit:
+                fail(key, f"a magnitude of {m.max():.4g} {unit} (limit {name} = {limit:g})", True)
+
+    for key in _POSES:
+        if key in arrays:
+            a = np.asarray(arrays[key])
+            within(key, a[:, :2])
+            headings(key, a[:, 2])
+    within("polygon_vertices", np.asarray(arrays["polygon_vertices"]))
+    boxes = np.asarray(arrays["agent_boxes"])
+    within("agent_boxes", boxes[..., :2])
+    headings("agent_boxes", boxes[..., 2])
+    size = boxes[..., 3:]
+    if size.size and (np.abs(size).max() >= limits.max_agent_size_m):
+        fail(
+            "agent_boxes",
+            f"a box size of {np.abs(size).max():.4g} m (limit max_agent_size_m = {limits.max_agent_size_m:g})",
+            True,
+        )
+    valid = np.asarray(arrays["agent_valid"])
+    if size.size and (size[valid] <= 0).any():
+        fail("agent_boxes", "a box of non-positive length or width at a valid step", True)
+    magnitude("ego_velocity", np.asarray(arrays["ego_velocity"]), limits.max_speed_mps, "max_speed_mps", "m/s")
+    magnitude("agent_velocity", np.asarray(arrays["agent_velocity"]), limits.max_speed_mps, "max_speed_mps", "m/s")
+    magnitude(
+        "ego_acceleration",
+        np.asarray(arrays["ego_acceleration"]),
+        limits.max_acceleration_mps2,
+        "max_acceleration_mps2",
+        "m/s^2",
+    )
+    cmd = np.asarray(arrays["driving_command"])
+    if not (np.isin(cmd, (0.0, 1.0)).all() and cmd.sum() == 1):
+        fail("driving_command", "not one-hot (one 1 and three 0s)")
+    if "speed_limit" in arrays:
+        v = float(np.asarray(arrays["speed_limit"]))
+        if not (math.isnan(v) or 0 <= v < limits.max_speed_mps):
+            fail("speed_limit", f"{v:.4g} m/s is neither NaN (unknown) nor in [0, {limits.max_speed_mps:g})", True)
+    center = np.asarray(arrays["centerline"])
+    routed = np.asarray(arrays["route_lane_ids"]).shape[0] > 0
+    if len(center) < 2 and (routed or len(center) == 1):
+        fail(
+            "centerline",
+            f"{len(center)} vertices: a route centerline needs at least 2 (only a scene without a route may have none)",
+        )
+    if len(center) >= 2:
+        gap = np.hypot(*np.diff(center[:, :2].astype(np.float64), axis=0).T)
+        i = int(gap.argmax())
+        if gap[i] > limits.centerline_spacing_m * 1.01:
+            fail(
+                "centerline",
+                f"vertices {i} and {i + 1} are {gap[i]:.4g} m apart (the format's spacing is at most "
+                f"{limits.centerline_spacing_m:g} m)",
+            )
 
 
 # --------------------------------------------------------------------------------------------
 # Reading
 # --------------------------------------------------------------------------------------------
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
+_KNOWN_KEYS = frozenset(_SPEC) | frozenset(_OPTIONAL) | frozenset(SHARD_COUNT_KEYS)
+
+
+def _check_headers(
+    headers: dict[str, ArrayHeader], read: Callable[[str], np.ndarray], path: Path, limits: ReadLimits
+) -> None:
+    """Refuse a file from its declared array headers alone, before its arrays are allocated:
+    shapes the format does not allow, ragged sizes over the limits, over-long strings."""
+    shard = "num_vertices" in headers
+    num_scenes = 0
+    token = None
+    tok = headers.get("token")
+    if tok is not None and tok.dtype.kind == "U" and tok.dtype.itemsize // 4 > limits.max_text_chars:
+        raise SceneLimitError(
+            path,
+            None,
+            "token",
+            f"strings of up to {tok.dtype.itemsize // 4} characters (limit max_text_chars = {limits.max_text_chars})",
+        )
+    if shard:
+        if tok is None:
+            raise SceneFormatError(path, None, "token", "missing key in shard")
+        if len(tok.shape) != 1:
+            raise SceneFormatError(
+                path, None, "token", f"shard token array must be 1-D, got shape {clip_text(str(tok.shape))}"
+            )
+        num_scenes = tok.shape[0]
+        if num_scenes > limits.max_scenes_per_file:
+            raise SceneLimitError(
+                path, None, "token", f"{num_scenes} scenes (limit max_scenes_per_file = {limits.max_scenes_per_file})"
+            )
+    elif tok is not None and tok.shape == () and tok.dtype.kind == "U":
+        token = str(read("token"))  # small (checked above): names the scene in what follows
+    for key, h in headers.items():
+        if key in SHARD_COUNT_KEYS:
+            if shard and h.shape != (num_scenes,):
+                raise SceneFormatError(
+                    path, None, key, f"must be an integer array of shape ({num_scenes},), got {h.dtype} {h.shape}"
+                )
+            continue
+        dtype, shape = _SPEC.get(key) or _OPTIONAL[key]
+        if dtype == "str" and h.dtype.kind == "U" and h.dtype.itemsize // 4 > limits.max_text_chars:
+            raise SceneLimitError(
+                path,
+                token,
+                key,
+                f"strings of up to {h.dtype.itemsize // 4} characters (limit max_text_chars = {limits.max_text_chars})",
+            )
+        got = h.shape
+        if shard:
+            if not got or got[0] != num_scenes:
+                raise SceneFormatError(
+                    path,
+                    None,
+                    key,
+                    f"shard key must have a leading axis of {num_scenes} scenes, got shape {clip_text(str(got))}",
+                )
+            got = got[1:]
+        bad = _shape_problem(got, shape, limits, {})
+        if bad:
+            raise (SceneLimitError if bad[1] else SceneFormatError)(
+                path, token, key, ("per scene: " if shard else "") + bad[0]
+            )
+
+
+def _load_npz(path: Path, limits: ReadLimits) -> dict[str, np.ndarray]:
+    """The format's arrays of a scene file (keys it does not know are not read)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        return load_npz(path, _KNOWN_KEYS, lambda h, read: _check_headers(h, read, path, limits), limits)
     except FileNotFoundError:
         raise SceneFormatError(path, None, None, "no such file") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise SceneFormatError(path, None, None, f"not a readable .npz file ({exc})") from None
+    except NpzFormatError as exc:
+        raise SceneFormatError(path, None, exc.member, exc.problem) from None
+    except OSError as exc:
+        raise SceneFormatError(path, None, None, f"cannot be read ({clip_text(str(exc))})") from None
 
 
 def is_shard(arrays: dict[str, np.ndarray]) -> bool:
@@ -274,7 +480,9 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
     tokens = np.asarray(arrays["token"])
     num_scenes = tokens.shape[0] if tokens.ndim == 1 else -1
     if num_scenes < 0:
-        raise SceneFormatError(file, None, "token", f"shard token array must be 1-D, got shape {tokens.shape}")
+        raise SceneFormatError(
+            file, None, "token", f"shard token array must be 1-D, got shape {clip_text(str(tokens.shape))}"
+        )
     counts = {k: np.asarray(arrays[k]) for k in SHARD_COUNT_KEYS}
     for k, c in counts.items():
         if c.shape != (num_scenes,) or c.dtype.kind not in "iu":
@@ -293,7 +501,10 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
             arr = np.asarray(arr)
             if arr.ndim == 0 or arr.shape[0] != num_scenes:
                 raise SceneFormatError(
-                    file, tok, key, f"shard key must have a leading axis of {num_scenes} scenes, got shape {arr.shape}"
+                    file,
+                    tok,
+                    key,
+                    f"shard key must have a leading axis of {num_scenes} scenes, got shape {clip_text(str(arr.shape))}",
                 )
             v = arr[s]
             if key in _RAGGED:
@@ -304,21 +515,33 @@ def split_shard(arrays: dict[str, np.ndarray], file: str | os.PathLike | None = 
                         file, tok, key, f"{ck} = {int(counts[ck][s])} exceeds the padded size {v.shape[axis]}"
                     )
                 v = v[:n] if axis == 0 else v[:, :n]
-            if key == "reference_trajectory" and np.isnan(v).all():
+            # padding of a scene without the optional key (other dtypes are left to validation)
+            if key == "reference_trajectory" and v.dtype.kind == "f" and v.size and np.isnan(v).all():
                 continue  # this scene has none
-            if key == "camera_paths" and not any(str(x) for x in v):
+            if key == "camera_paths" and v.dtype.kind == "U" and not any(v.reshape(-1).tolist()):
                 continue
             one[key] = v
         scenes.append(one)
     return scenes
 
 
-def read_scenes(path: str | os.PathLike) -> list[Scene]:
-    """Read and validate a scene file (single scene or shard). Raises SceneFormatError."""
+def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> list[Scene]:
+    """Read and validate a scene file (single scene or shard).
+
+    Args:
+        path: a regular ``.npz`` file.
+        limits: sizes and ranges to accept (default `feax.data.limits.read_limits()`, the
+            defaults updated from ``$FEAX_READ_LIMITS``). Declared sizes are checked before
+            any array is allocated.
+
+    Raises:
+        SceneFormatError: naming file, token and key (`SceneLimitError` for a limit or range).
+    """
     path = Path(path)
-    arrays = _load_npz(path)
+    limits = limits or read_limits()
+    arrays = _load_npz(path, limits)
     parts = split_shard(arrays, path) if is_shard(arrays) else [arrays]
-    scenes = [Scene.from_arrays(a, path) for a in parts]
+    scenes = [Scene.from_arrays(a, path, limits) for a in parts]
     seen: set[str] = set()
     for sc in scenes:
         if sc.token in seen:
