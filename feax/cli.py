@@ -164,7 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:
         if debug:
             raise
-        msg = _one_line(exc)
+        # a lone surrogate (e.g. from a non-UTF-8 file name) must not turn the message into a traceback
+        msg = _one_line(exc).encode("utf-8", "backslashreplace").decode("utf-8")
         usage = isinstance(exc, argparse.ArgumentError)
         if usage and "unrecognized arguments" in msg and argv:
             msg += f" (valid options: feax {argv[0]} --help)"

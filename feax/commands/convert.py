@@ -12,9 +12,20 @@ HELP = "convert NAVSIM/OpenScene logs + nuPlan maps or CommonRoad scenarios into
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="source", required=True, metavar="SOURCE")
 
-    nv = sub.add_parser("navsim", help="OpenScene/NAVSIM log pickles + nuPlan GeoPackage maps (extra: navsim)")
+    nv = sub.add_parser(
+        "navsim",
+        help="OpenScene/NAVSIM log pickles + nuPlan GeoPackage maps (extra: navsim; unpickles the logs)",
+        description=(
+            "Convert OpenScene/NAVSIM logs and nuPlan maps into scene shards (docs/data.md). The logs are "
+            "Python pickles (NAVSIM's format) and are unpickled, which executes any code a crafted log "
+            "carries: convert only logs from a source you trust. This is the one feax reader that unpickles."
+        ),
+    )
     nv.add_argument(
-        "--logs", required=True, type=Path, help="folder of log pickles, e.g. $OPENSCENE_DATA_ROOT/navsim_logs/test"
+        "--logs",
+        required=True,
+        type=Path,
+        help="folder of log pickles, e.g. $OPENSCENE_DATA_ROOT/navsim_logs/test (unpickled: trusted files only)",
     )
     nv.add_argument(
         "--maps-root",

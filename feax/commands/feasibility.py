@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 from pathlib import Path
 
 from feax.io import atomic_open
@@ -34,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def read_proposals(path: Path):
-    """(tokens list[str], trajectories (S, K, 8, 3) float32) of a proposals file; finite poses only."""
+    """(tokens list[str], trajectories (S, K, 8, 3) float32) of a proposals file; finite and
+    plausible poses only (`feax.data.proposals.implausible_proposals`)."""
     from feax.data.proposals import read_proposals as read  # startup
 
     tokens, traj = read(path, finite=True)
@@ -79,8 +81,19 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
 
 
 def write_csv(path: Path, rows: list[tuple]) -> None:
-    """Atomic CSV write (temporary file, then rename)."""
-    with atomic_open(path, "w", newline="") as fh:
+    """Atomic CSV write (temporary file, then rename), UTF-8; refuses a row with a non-finite
+    value (a NaN in the report would read as a number)."""
+    from feax.data.limits import clip_text  # startup
+    from feax.errors import FeaxError  # startup
+
+    for r in rows:
+        bad = [COLUMNS[i] for i in (2, 5) if not math.isfinite(r[i])]
+        if bad:
+            raise FeaxError(
+                f"non-finite {', '.join(bad)} for token {clip_text(r[0])!r} proposal {r[1]} "
+                "(no CSV written; please report this input)"
+            )
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         for r in rows:

@@ -11,7 +11,9 @@ HELP = "compute the PDM-Closed reference_trajectory of scene files in place (par
 DESCRIPTION = (
     "Run the PDM-Closed reference planner (shared/specs/pdms.md section 12) on every scene under "
     "the given files/folders that lacks a reference_trajectory (all of them with --overwrite) and "
-    "rewrite each file atomically. Files are processed in parallel worker processes."
+    "rewrite each file atomically. Files are processed in parallel worker processes. A file listed "
+    "in a dataset manifest (feax generate) gets its new sha256 recorded there, in steps that keep "
+    "the dataset verifiable if the run is killed; temporaries a killed run left are removed first."
 )
 
 
@@ -21,36 +23,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="recompute scenes that already have a reference")
 
 
-def process_file(path: str, overwrite: bool = False) -> tuple[str, int]:
-    """Fill the references of one file; returns (path, number of scenes computed)."""
+def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | None]:
+    """The references of one file: (path, number of scenes computed, the file's new bytes or None
+    when nothing was missing). Writes nothing (the caller commits, see `commit_file`)."""
+    import numpy as np  # startup
     import torch  # startup
 
-    from feax.data.scene import read_scenes, write_scene, write_shard  # startup
+    from feax.data.scene import is_shard_file, read_scenes, scene_file_bytes  # startup
     from feax.scoring.pdm_closed import pdm_closed_trajectory  # startup
 
     torch.set_num_threads(1)
-    import numpy as np  # startup
-
-    with np.load(path, allow_pickle=False) as z:
-        shard = "num_vertices" in z.files
+    shard = is_shard_file(path)
     scenes = read_scenes(path)
     todo = [i for i, s in enumerate(scenes) if overwrite or s.reference_trajectory is None]
     if not todo:
-        return path, 0
+        return path, 0, None
     refs = pdm_closed_trajectory([scenes[i] for i in todo]).numpy().astype(np.float32)
     for i, r in zip(todo, refs):
         scenes[i].reference_trajectory = r
-    if shard:
-        write_shard(path, scenes)
-    else:
-        write_scene(path, scenes[0])
-    return path, len(todo)
+    return path, len(todo), scene_file_bytes(scenes, shard)
+
+
+def commit_file(path: str, data: bytes) -> None:
+    """Replace `path` by `data` atomically; a manifest listing it records the new sha256."""
+    from feax.data.synthetic.manifest import replace_shard  # startup
+
+    replace_shard(path, data)
+
+
+def process_file(path: str, overwrite: bool = False) -> tuple[str, int]:
+    """Fill the references of one file; returns (path, number of scenes computed)."""
+    path, n, data = compute_file(path, overwrite)
+    if data is not None:
+        commit_file(path, data)
+    return path, n
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm  # startup
 
     from feax.data.scene import scene_files  # startup
+    from feax.io import remove_stale_temporaries  # startup
 
     files = [str(f) for f in scene_files(args.paths)]
     if not files:
@@ -59,15 +72,25 @@ def run(args: argparse.Namespace) -> int:
     workers = args.workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"feax reference: --workers must be >= 1, got {workers}")
+    # a killed run leaves the temporaries of its atomic writes; this run rewrites these files
+    stale = [t for f in files for t in remove_stale_temporaries(f)]
+    if stale:
+        print(f"removed {len(stale)} temporary file(s) left by an interrupted run")
     done = 0
     bar = tqdm(total=len(files), desc="reference", unit="file", disable=not sys.stderr.isatty())
+    # workers compute; this process alone writes, so manifest updates never race
     if workers == 1 or len(files) == 1:
-        for f in files:
-            done += process_file(f, args.overwrite)[1]
+        results = map(compute_file, files, [args.overwrite] * len(files))
+        for path, n, data in results:
+            if data is not None:
+                commit_file(path, data)
+            done += n
             bar.update(1)
     else:
         with ProcessPoolExecutor(max_workers=min(workers, len(files))) as pool:
-            for _, n in pool.map(process_file, files, [args.overwrite] * len(files)):
+            for path, n, data in pool.map(compute_file, files, [args.overwrite] * len(files)):
+                if data is not None:
+                    commit_file(path, data)
                 done += n
                 bar.update(1)
     bar.close()

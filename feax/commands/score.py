@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--nan-policy",
         choices=("raise", "fail"),
         default="raise",
-        help="non-finite proposals: error (default) or score 0",
+        help="non-finite or implausible proposals (NaN / inf, over 1 km away, headings beyond 2 pi): "
+        "error (default) or score 0 (rows counted as failed)",
     )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
 
@@ -52,7 +53,11 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm  # startup
 
     from feax.data.batch import collate_scenes  # startup
+    from feax.data.limits import clip_text  # startup
+    from feax.data.proposals import implausible_proposals  # startup
     from feax.data.scene import load_scenes  # startup
+    from feax.errors import FeaxError  # startup
+    from feax.io import atomic_open  # startup
     from feax.scoring import PDMScorer  # startup
 
     if args.threads:
@@ -74,14 +79,18 @@ def run(args: argparse.Namespace) -> int:
         if missing:
             more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
             raise ValueError(f"feax score: proposals token {missing[0]!r} is not in the scenes{more}")
+        # NaN / inf, or poses no planner means (1e30 m away): an error, or failed rows scored 0
+        implausible = implausible_proposals(traj)
         if args.nan_policy == "raise":
-            bad = ~np.isfinite(traj).reshape(len(tokens), -1).all(1)
+            bad = implausible.any(1)
             if bad.any():
                 i = int(np.nonzero(bad)[0][0])
                 raise ValueError(
-                    f"feax score: proposals for token {tokens[i]!r} contain NaN/inf "
+                    f"feax score: proposals for token {clip_text(tokens[i])!r} contain NaN/inf or implausible poses "
                     f"({int(bad.sum())} scene(s)); use --nan-policy fail to score them 0"
                 )
+        elif implausible.any():
+            traj = np.where(implausible[:, :, None, None], np.nan, traj)  # the scorer fails non-finite proposals
     else:
         tokens, traj = list(scenes), None
     scorer = PDMScorer(dtype=args.dtype, nan_policy=args.nan_policy)
@@ -113,9 +122,15 @@ def run(args: argparse.Namespace) -> int:
                 row = {"token": tok, "proposal": lab}
                 row.update({k: float(cols[k][b, g]) for k in COLUMNS[2:]})
                 rows.append(row)
+    for r in rows:  # never a NaN in the CSV: a non-finite score is a bug to report, not a number
+        bad_cols = [k for k in COLUMNS[2:] if not math.isfinite(r[k])]
+        if bad_cols:
+            raise FeaxError(
+                f"feax score: non-finite {', '.join(bad_cols)} for token {clip_text(r['token'])!r} proposal "
+                f"{r['proposal']} (no CSV written; please report this input)"
+            )
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w", newline="") as fh:
+    with atomic_open(out, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
         w.writeheader()
         for r in rows:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import stat
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -30,8 +29,9 @@ from typing import BinaryIO, Callable, Iterable
 import numpy as np
 
 from feax.data.limits import ReadLimits, clip_text, read_limits
+from feax.io import NotRegularFileError, open_regular_file
 
-__all__ = ["ArrayHeader", "NotRegularFileError", "NpzFormatError", "load_npz", "open_regular_file"]
+__all__ = ["ArrayHeader", "NpzFormatError", "load_npz"]
 
 # dtypes an array of a scene / proposals file may have: bool, integers, floats, str, bytes
 _KINDS = "biufUS"
@@ -49,10 +49,6 @@ class NpzFormatError(ValueError):
         super().__init__(problem if member is None else f"member {member!r}: {problem}")
 
 
-class NotRegularFileError(NpzFormatError):
-    """The path names a FIFO, socket, device or directory, not a regular file."""
-
-
 @dataclass(frozen=True)
 class ArrayHeader:
     """What an npy header inside the archive declares, read before any data.
@@ -67,43 +63,6 @@ class ArrayHeader:
     dtype: np.dtype
     fortran_order: bool
     nbytes: int
-
-
-def _kind_of(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a directory"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO (named pipe)"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    return "not a regular file"
-
-
-def open_regular_file(path: str | os.PathLike) -> BinaryIO:
-    """Open `path` for binary reading if, and only if, it is a regular file.
-
-    ``os.stat`` decides before anything is opened (opening a FIFO for reading blocks until a
-    writer comes); the opened descriptor is checked again (non-blocking open), so a file
-    swapped in between is refused too.
-
-    Raises:
-        FileNotFoundError: nothing at `path`.
-        NotRegularFileError: a FIFO, socket, device or directory.
-    """
-    st = os.stat(path)
-    if not stat.S_ISREG(st.st_mode):
-        raise NotRegularFileError(f"{_kind_of(st.st_mode)}, not a regular file")
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    try:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            raise NotRegularFileError(f"{_kind_of(mode)}, not a regular file")
-        return os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
 
 
 def _sniff(head: bytes) -> str | None:
@@ -193,7 +152,11 @@ def load_npz(
     """
     limits = limits or read_limits()
     wanted = None if keys is None else set(keys)
-    with open_regular_file(path) as fh:
+    try:
+        fh = open_regular_file(path)
+    except NotRegularFileError as exc:
+        raise NpzFormatError(str(exc)) from None
+    with fh:
         reason = _sniff(fh.read(8))
         if reason:
             raise NpzFormatError(reason)

@@ -17,14 +17,14 @@ import os
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import IO, Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from feax.data.limits import ReadLimits, clip_text, read_limits, text_problem
 from feax.data.npz import ArrayHeader, NpzFormatError, load_npz
 from feax.data.proposals import ProposalsFormatError, read_proposals  # noqa: F401  (their old home)
-from feax.io import atomic_open
+from feax.io import atomic_open, open_regular_file
 from feax.types import NUM_AGENT_STEPS, NUM_HISTORY, NUM_POSES, AgentType, PolygonType
 
 FORMAT_VERSION = 1
@@ -581,19 +581,50 @@ def load_scenes(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
+def _write_zip(fh: IO[bytes], arrays: dict[str, np.ndarray], compress: bool) -> None:
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as zf:
+        for key in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asarray(arrays[key]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
+            info.compress_type = zf.compression
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, buf.getvalue(), compresslevel=6 if compress else None)
+
+
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], compress: bool = True) -> Path:
     """Atomically write an ``.npz`` whose bytes depend only on `arrays` (sorted keys, fixed dates)."""
     path = Path(path)
     with atomic_open(path, "wb") as fh:
-        with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as zf:
-            for key in sorted(arrays):
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.asarray(arrays[key]), allow_pickle=False)
-                info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
-                info.compress_type = zf.compression
-                info.external_attr = 0o644 << 16
-                zf.writestr(info, buf.getvalue(), compresslevel=6 if compress else None)
+        _write_zip(fh, arrays, compress)
     return path
+
+
+def npz_bytes(arrays: dict[str, np.ndarray], compress: bool = True) -> bytes:
+    """The bytes `write_npz` would write (to hash or hand over before writing)."""
+    buf = io.BytesIO()
+    _write_zip(buf, arrays, compress)
+    return buf.getvalue()
+
+
+def scene_file_bytes(scenes: Sequence[Scene], shard: bool) -> bytes:
+    """The bytes `write_shard` (`shard`) or `write_scene` (one scene) would write."""
+    if shard:
+        return npz_bytes(stack_shard(scenes))
+    if len(scenes) != 1:
+        raise ValueError(f"a single-scene file holds one scene, got {len(scenes)}")
+    arrays = scenes[0].to_arrays()
+    validate_arrays(arrays, None)
+    return npz_bytes(arrays)
+
+
+def is_shard_file(path: str | os.PathLike) -> bool:
+    """Whether a scene file is a shard (holds ``num_vertices``), from its zip directory alone."""
+    try:
+        with open_regular_file(path) as fh, zipfile.ZipFile(fh) as zf:
+            return "num_vertices.npy" in zf.namelist()
+    except (OSError, zipfile.BadZipFile, ValueError) as exc:
+        raise SceneFormatError(path, None, None, f"not a readable .npz archive ({clip_text(str(exc))})") from None
 
 
 def write_scene(path: str | os.PathLike, scene: Scene) -> Path:

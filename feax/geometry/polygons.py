@@ -66,10 +66,12 @@ def _edge_chunks(polygons: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
     """
     B, P, V, _ = polygons.shape
     pad = (-V) % chunk
-    if pad:  # more copies of the first vertex: zero-length edges that never cross a ray
+    if pad and V:  # more copies of the first vertex: zero-length edges that never cross a ray
         polygons = torch.cat([polygons, polygons[:, :, :1].expand(B, P, pad, 2)], 2)
     nxt = torch.roll(polygons, shifts=-1, dims=-2)
-    edges = torch.cat([polygons, nxt], -1).reshape(B, P, -1, chunk, 4)
+    # the chunk count is explicit: with no polygon (P = 0, e.g. none near the query region) a
+    # -1 in the reshape would be ambiguous
+    edges = torch.cat([polygons, nxt], -1).reshape(B, P, polygons.shape[2] // chunk, chunk, 4)
     xs = edges[..., [0, 2]].flatten(-2)
     ys = edges[..., [1, 3]].flatten(-2)
     boxes = torch.stack([xs.amin(-1), xs.amax(-1), ys.amin(-1), ys.amax(-1)], -1)

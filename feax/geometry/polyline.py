@@ -33,12 +33,17 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
 
     Args:
         points: (B, M, 2) query points.
-        polyline: (B, L, 2) vertices (L >= 2), padded at the end.
+        polyline: (B, L, 2) vertices, padded at the end (L < 2: no segment, arc length 0).
         mask: (B, L) bool valid vertices; a segment is valid when both ends are.
 
     Returns:
         PolylineProjection of (B, M) tensors (arc length 0 on a polyline without a valid segment). Differentiable in `points` almost everywhere.
     """
+    if polyline.shape[1] < 2:  # no segment at all (a scene without a route): one masked segment
+        B = polyline.shape[0]
+        base = polyline[:, :1] if polyline.shape[1] else polyline.new_zeros(B, 1, polyline.shape[2])
+        polyline = torch.cat([base, base], 1)
+        mask = torch.zeros(B, 2, dtype=torch.bool, device=polyline.device)
     a, b = polyline[:, :-1], polyline[:, 1:]  # (B, L-1, 2)
     seg = b - a
     seg_len2 = (seg * seg).sum(-1)  # (B, L-1)

@@ -117,6 +117,6 @@ def test_states_sync_under_ddp(tmp_path):
     ref.update({k: torch.from_numpy(v) for k, v in data.items()})
     want = {k: v.item() for k, v in ref.compute().items()}
     for r in range(2):
-        got = torch.load(f"{path}.{r}")
+        got = torch.load(f"{path}.{r}", weights_only=True)
         for k in want:
             assert abs(got[k] - want[k]) < 1e-12, (r, k)

@@ -14,6 +14,7 @@ from feax.data.scene import collate_scenes
 from feax.denoisers import MLPDenoiser
 from feax.encoders import EgoStatusEncoder
 from feax.grpo import bc_loss
+from feax.io import load_checkpoint
 from feax.modules import GRPOModule, ILModule
 from feax.planner import DiffusionPlanner
 from feax.rewards.base import Reward
@@ -186,7 +187,7 @@ def _state(p):
 def test_il_checkpoint_loads_into_policy_and_frozen_reference(tmp_path, il_checkpoint):
     il_state = {
         k[len("planner.") :]: v
-        for k, v in torch.load(il_checkpoint, weights_only=False)["state_dict"].items()
+        for k, v in load_checkpoint(il_checkpoint)["state_dict"].items()
         if k.startswith("planner.")
     }
     m = module(il_checkpoint=str(il_checkpoint), lr=1e-3, group_size=4, bc_weight=0.1)

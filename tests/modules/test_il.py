@@ -6,6 +6,7 @@ from feax.data.datamodule import SceneDataModule
 from feax.data.scene import collate_scenes
 from feax.denoisers import DiTDenoiser
 from feax.encoders import EgoStatusEncoder
+from feax.io import load_checkpoint
 from feax.modules import ILModule
 from feax.modules.il import DisplacementError, PlanningScore, warmup_cosine
 from feax.planner import DiffusionPlanner
@@ -116,7 +117,7 @@ def test_fit_validate_test_and_checkpoint_reload_gives_identical_samples(tmp_pat
     torch.manual_seed(123)
     for p in fresh.parameters():
         p.data.normal_()
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    state = load_checkpoint(ckpt)["state_dict"]
     fresh.load_state_dict(state)
     batch = collate_scenes(varied_scenes(4, "test-", seed=2))
     module.eval(), fresh.eval()

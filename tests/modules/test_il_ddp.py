@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from feax.data.datamodule import SceneDataModule
+from feax.io import load_checkpoint
 from tests.helpers import write_dataset
 from tests.modules.ddp_script import build
 
@@ -29,7 +30,7 @@ def test_ddp_two_processes_match_single_process(tmp_path):
     ddp = json.loads((out / "ddp_metrics.json").read_text())
 
     module = build()
-    state = torch.load(out / "ddp.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+    state = load_checkpoint(out / "ddp.ckpt")["state_dict"]
     module.load_state_dict(state)
     # the checkpoint is the trained one, not the initialisation
     assert any(not torch.equal(a, b) for a, b in zip(build().state_dict().values(), module.state_dict().values()))

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from feax.data.batch import collate_scenes
-from feax.data.scene import Scene, read_scenes, validate_arrays, write_shard
+from feax.data.scene import Scene, SceneLimitError, read_scenes, validate_arrays, write_shard
 from feax.geometry.boxes import ego_footprint
 from feax.geometry.polygons import points_in_polygons
 from feax.geometry.se2 import to_rel_np
@@ -225,10 +225,19 @@ def read_camera_paths(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def scene_from_parts(**arrays) -> Scene:
-    """Build and validate a Scene from rel-frame arrays (casts to the format's dtypes)."""
+    """Build and validate a Scene from rel-frame arrays (casts to the format's dtypes).
+
+    Raises:
+        ConversionSkip: the scene is outside the reader's limits or physical ranges
+            (`feax.data.limits`: e.g. a polygon vertex over 1 km from the ego): every reader would
+            refuse it, so it is skipped with the reason.
+    """
     speed_limit = arrays.pop("speed_limit", float("nan"))
     sc = Scene(speed_limit=float(speed_limit), **arrays)
-    validate_arrays(sc.to_arrays(), None)
+    try:
+        validate_arrays(sc.to_arrays(), None)
+    except SceneLimitError as exc:
+        raise ConversionSkip(f"outside the scene format's limits: {exc}") from None
     return sc
 
 

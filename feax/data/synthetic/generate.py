@@ -25,7 +25,9 @@ from tqdm import tqdm
 
 from feax.data.scene import FORMAT_VERSION, Scene, read_scenes, write_shard
 from feax.data.synthetic.manifest import (
+    MANIFEST_NAME,
     SPLITS,
+    STATS_NAME,
     DatasetIntegrityError,
     Manifest,
     ShardEntry,
@@ -36,6 +38,7 @@ from feax.data.synthetic.manifest import (
 )
 from feax.data.synthetic.maps import HARD_RANGES, SCENE_TYPES, TRAIN_RANGES
 from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+from feax.io import remove_stale_temporaries
 from feax.scoring.pdm_closed import pdm_closed_trajectory
 
 GENERATOR = "feax.data.synthetic"
@@ -228,9 +231,12 @@ def generate_dataset(
                 k = int(Path(e.file).stem.split("-")[-1])
                 want = next((c for s, kk, c in plan if s == split and kk == k), None)
                 p = out / e.file
-                if want == e.count and p.exists() and sha256_file(p) == e.sha256:
+                if want == e.count and p.exists() and e.matches(sha256_file(p)):
                     done[(split, k)] = e
     todo = [(str(out), seed, s, k, c, shard_size, s in ref_splits) for s, k, c in plan if (s, k) not in done]
+    # a killed run leaves the temporaries of its atomic writes behind; this run owns the folder
+    for name in (MANIFEST_NAME, STATS_NAME, *(f"{s}/shard-{k:05d}.npz" for s, k, _ in plan)):
+        remove_stale_temporaries(out / name)
 
     def record(split: str, k: int, e: ShardEntry) -> None:
         done[(split, k)] = e

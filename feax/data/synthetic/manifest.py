@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,10 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from feax.data.limits import clip_text
 from feax.data.scene import read_scenes, scene_files
-from feax.io import atomic_open
+from feax.io import atomic_open, open_regular_file
 
 MANIFEST_NAME = "manifest.json"
+MAX_JSON_BYTES = 64 << 20  # a manifest of 100k shards is ~20 MB
 STATS_NAME = "stats.json"
 SPLITS = ("train", "val", "test", "test-hard")
 
@@ -54,13 +57,22 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
 
 @dataclass
 class ShardEntry:
-    """One finished shard: path relative to the dataset root, scene count, sha256 of the bytes."""
+    """One finished shard: path relative to the dataset root, scene count, sha256 of the bytes.
+
+    ``pending_sha256`` is set only while the shard is being rewritten (`replace_shard`, used by
+    ``feax reference``): the file may then hold either version, and both are accepted.
+    """
 
     file: str
     count: int
     sha256: str
     drafts: int = 0  # scenes drawn, including the rejected ones
     rejected: dict[str, int] = field(default_factory=dict)  # reason -> rejected drafts
+    pending_sha256: str | None = None
+
+    def matches(self, digest: str) -> bool:
+        """Whether a file of sha256 `digest` is this shard (either version during a rewrite)."""
+        return digest == self.sha256 or (self.pending_sha256 is not None and digest == self.pending_sha256)
 
 
 @dataclass
@@ -95,6 +107,10 @@ class Manifest:
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
+        for entries in d["shards"].values():
+            for e in entries:
+                if e["pending_sha256"] is None:  # manifests without a rewrite in flight stay as they were
+                    del e["pending_sha256"]
         d["counts"] = self.counts()
         return d
 
@@ -125,11 +141,25 @@ def read_manifest(root: str | os.PathLike) -> Manifest | None:
     path = Path(root) / MANIFEST_NAME
     if not path.exists():
         return None
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DatasetIntegrityError(f"{path}: not valid JSON ({exc})") from None
+    d = _read_json(path, "manifest")
+    if not isinstance(d, dict):
+        raise DatasetIntegrityError(f"{path}: malformed manifest (not a JSON object)")
     return Manifest.from_json(d, path)
+
+
+def _read_json(path: Path, what: str) -> Any:
+    """A small JSON file of a dataset folder (a regular file only, at most MAX_JSON_BYTES)."""
+    try:
+        with open_regular_file(path) as fh:
+            raw = fh.read(MAX_JSON_BYTES + 1)
+    except OSError as exc:
+        raise DatasetIntegrityError(f"{path}: the {what} cannot be read ({clip_text(str(exc))})") from None
+    if len(raw) > MAX_JSON_BYTES:
+        raise DatasetIntegrityError(f"{path}: the {what} is over {MAX_JSON_BYTES >> 20} MiB")
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise DatasetIntegrityError(f"{path}: not valid JSON ({clip_text(str(exc))})") from None
 
 
 def verify_shard(root: str | os.PathLike, entry: ShardEntry) -> Path:
@@ -138,13 +168,57 @@ def verify_shard(root: str | os.PathLike, entry: ShardEntry) -> Path:
     if not path.exists():
         raise DatasetIntegrityError(f"{path}: shard listed in {Path(root) / MANIFEST_NAME} is missing")
     got = sha256_file(path)
-    if got != entry.sha256:
+    if not entry.matches(got):
         raise DatasetIntegrityError(
             f"{path}: checksum mismatch (sha256 {got[:16]}..., manifest says {entry.sha256[:16]}...): "
             "the file is corrupted or was modified; delete it and rerun `feax generate` with the same "
             "arguments to regenerate it"
         )
     return path
+
+
+def find_shard_entry(path: str | os.PathLike) -> tuple[Path, ShardEntry] | None:
+    """(dataset root, entry) of the nearest manifest above `path` that lists it, else None."""
+    path = Path(path).resolve()
+    for root in path.parents:
+        man = read_manifest(root)
+        if man is None:
+            continue
+        rel = path.relative_to(root).as_posix()
+        for entries in man.shards.values():
+            for e in entries:
+                if e.file == rel:
+                    return root, e
+        return None
+    return None
+
+
+def replace_shard(path: str | os.PathLike, data: bytes) -> bool:
+    """Replace the file `path` by `data` (atomically), keeping the manifest that lists it (if any)
+    consistent at every instant, so a kill anywhere leaves a dataset that still verifies.
+
+    Three atomic steps: the manifest records the new sha256 as pending (both versions verify),
+    the file is replaced, the manifest makes the new sha256 the only one. Returns whether a
+    manifest was updated. Not safe against another process rewriting the same manifest.
+    """
+    found = find_shard_entry(path)
+    if found is None:
+        with atomic_open(path, "wb") as fh:
+            fh.write(data)
+        return False
+    root, _ = found
+    digest = hashlib.sha256(data).hexdigest()
+    man = read_manifest(root)
+    assert man is not None  # found above
+    rel = Path(path).resolve().relative_to(root).as_posix()
+    entry = next(e for entries in man.shards.values() for e in entries if e.file == rel)
+    entry.pending_sha256 = digest
+    man.write(root)
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+    entry.sha256, entry.pending_sha256 = digest, None
+    man.write(root)
+    return True
 
 
 def split_shard_files(root: str | os.PathLike, split: str, verify: bool = True) -> list[tuple[Path, int]]:
@@ -173,8 +247,14 @@ def read_stats(root: str | os.PathLike) -> dict[str, list[float]] | None:
     path = Path(root) / STATS_NAME
     if not path.exists():
         return None
-    d = json.loads(path.read_text(encoding="utf-8"))
-    return {k: [float(v[0]), float(v[1])] for k, v in d.items() if k in ("x", "y", "heading")}
+    d = _read_json(path, "statistics file")
+    try:
+        stats = {k: [float(v[0]), float(v[1])] for k, v in d.items() if k in ("x", "y", "heading")}
+    except (AttributeError, TypeError, ValueError, IndexError, KeyError):
+        raise DatasetIntegrityError(f"{path}: malformed statistics (expected x, y, heading: [min, max])") from None
+    if len(stats) != 3 or not all(math.isfinite(a) and math.isfinite(b) and a <= b for a, b in stats.values()):
+        raise DatasetIntegrityError(f"{path}: malformed statistics (expected finite x, y, heading: [min, max])")
+    return stats
 
 
 def compute_expert_stats(expert_futures) -> dict[str, list[float]]:

@@ -12,6 +12,7 @@ from typing import Sequence
 import numpy as np
 import yaml
 
+from feax.io import open_regular_file
 from feax.types import AgentType
 
 EXTRA_HINT = 'pip install "feax[navsim]"'
@@ -95,10 +96,15 @@ def quaternion_yaw(q: Sequence[float]) -> float:
 
 
 def load_log(path: str | os.PathLike) -> list[dict]:
-    """Unpickle one OpenScene log: a list of frame dicts in time order (§2.1)."""
+    """Unpickle one OpenScene log: a list of frame dicts in time order (§2.1).
+
+    The one unpickling reader of feax (NAVSIM's format is a pickle): it executes whatever code a
+    crafted log carries, so `feax convert navsim` and docs/data.md tell users to convert only
+    logs they trust. A FIFO or other non-regular file is refused before it is opened.
+    """
     path = Path(path)
     try:
-        with open(path, "rb") as fh:
+        with open_regular_file(path) as fh:
             frames = pickle.load(fh)
     except FileNotFoundError:
         raise NavsimFormatError(f"{path}: no such log file") from None
