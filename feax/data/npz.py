@@ -94,7 +94,7 @@ def _read_header(fp: BinaryIO, key: str) -> tuple[ArrayHeader, int]:
             raise NpzFormatError(f"npy format version {version} is not supported", key)
     except NpzFormatError:
         raise
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, SyntaxError, TypeError, MemoryError) as exc:
+    except Exception as exc:  # whatever a garbled header makes numpy's parser raise (even tokenize errors)
         raise NpzFormatError(f"not a readable npy array ({clip_text(str(exc))})", key) from None
     if dtype.hasobject or dtype.kind not in _KINDS or dtype.fields is not None or dtype.subdtype is not None:
         what = "Python objects (a pickle)" if dtype.hasobject else f"dtype {clip_text(str(dtype))}"
