@@ -37,7 +37,8 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
         mask: (B, L) bool valid vertices; a segment is valid when both ends are.
 
     Returns:
-        PolylineProjection of (B, M) tensors (arc length 0 on a polyline without a valid segment). Differentiable in `points` almost everywhere.
+        PolylineProjection of (B, M) tensors; on a polyline without a valid segment: arc
+        length and lateral 0, distance inf. Differentiable in `points` almost everywhere.
     """
     if polyline.shape[1] < 2:  # no segment at all (a scene without a route): one masked segment
         B = polyline.shape[0]
@@ -73,4 +74,5 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     if mask is not None:  # a polyline of fewer than 2 valid vertices has no segment: arc length 0
         has_segment = (mask[:, :-1] & mask[:, 1:]).any(-1, keepdim=True)
         arc = torch.where(has_segment, arc, torch.zeros_like(arc))
+        lateral = torch.where(has_segment, lateral, torch.zeros_like(lateral))  # not sign(0) * inf = NaN
     return PolylineProjection(arc_length=arc, lateral=lateral, distance=dist, tangent=tangent, segment=idx)
