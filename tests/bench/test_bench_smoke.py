@@ -72,3 +72,9 @@ def test_bench_generate(run_bench):
 def test_figure_feasibility(run_bench, tmp_path):
     out = run_bench("figure_feasibility", "--tiny", "--out", str(tmp_path / "fig.png"))
     assert (tmp_path / "fig.png").stat().st_size > 0 and "wrote" in out
+
+
+def test_bench_read(run_bench):
+    out = run_bench("bench_read", "--tiny", "--before", "HEAD")
+    assert "2 file(s), 6 scenes" in out and "read_scenes at HEAD" in out
+    assert re.search(r"after / before: [\d.]+", out)

@@ -499,9 +499,9 @@ def scene_structural(draw: Any, target: str) -> Case:
         if how == "float":
             arrays["camera_paths"] = np.ones(shape, np.float32)
         elif how == "long":
-            arrays["camera_paths"] = np.full(shape, "p" * 1000, np.str_)
+            arrays["camera_paths"] = np.full(shape, "p" * 1000)
         else:
-            arrays["camera_paths"] = np.full(shape, "cam\x00\x07/x.jpg", np.str_)
+            arrays["camera_paths"] = np.full(shape, "cam\x00\x07/x.jpg")
         detail = how
         return Case(target, kind, detail, expect, _write_bytes(npz_bytes(arrays)), tokens, probe="p" * 1000)
     return Case(target, kind, detail, expect, _write_bytes(npz_bytes(arrays)), tokens)
