@@ -7,7 +7,6 @@ import json
 import platform
 import time
 from functools import partial
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 if TYPE_CHECKING:
@@ -71,12 +70,11 @@ def run(args: argparse.Namespace) -> int:
     report = latency_report(
         args.config, args.ckpt, args.scenes, args.batch_sizes, args.repeats, args.warmup, args.device
     )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    from feax.io import write_text_atomic  # startup
+
+    out = write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     md = latency_markdown(report)
-    md_path = out.with_suffix(".md")
-    md_path.write_text(md)
+    md_path = write_text_atomic(out.with_suffix(".md"), md)
     print(md, end="")
     print(f"wrote {out} and {md_path}")
     return 0

@@ -41,9 +41,9 @@ def run(args: argparse.Namespace) -> int:
     table = ev.compare_markdown(summaries, names)
     print(table, end="")
     if args.out:
-        p = Path(args.out)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(table)
+        from feax.io import write_text_atomic  # startup
+
+        p = write_text_atomic(args.out, table)
         print(f"wrote {p}")
     if args.plots:
         from feax import viz  # startup

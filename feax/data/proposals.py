@@ -48,7 +48,7 @@ def implausible_proposals(trajectories: np.ndarray, limits: ReadLimits | None = 
         finite = np.isfinite(t).all(axis=(-2, -1))
         far = (np.hypot(t[..., 0], t[..., 1]) > limits.max_distance_m).any(-1)
         turned = (np.abs(t[..., 2]) > limits.max_heading_rad).any(-1)
-    return ~finite | far | turned
+    return np.asarray(~finite | far | turned, dtype=bool)
 
 
 def _check_headers(headers: dict[str, ArrayHeader], path: Path, limits: ReadLimits) -> None:

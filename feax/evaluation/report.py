@@ -32,6 +32,7 @@ from torch import Tensor
 
 from feax import viz
 from feax.geometry.curvature import curvature_profile
+from feax.io import atomic_open, write_text_atomic
 from feax.metrics.functional import (
     FAILURE_CAUSES,
     SPEED_EDGES_MPS,
@@ -214,14 +215,11 @@ def write_results_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]
     extra = sorted({k for r in rows for k in r} - set(COLUMNS))
     cols = list(COLUMNS) + extra
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(p, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         for r in rows:
             w.writerow({c: _cell(r.get(c, "")) for c in cols})
-    os.replace(tmp, p)
     return p
 
 
@@ -445,10 +443,8 @@ def write_plans(path: str | os.PathLike, tokens: Sequence[str], plans: np.ndarra
     if plans.ndim == 3:
         plans = plans[:, None]
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp.npz")
-    np.savez_compressed(tmp, tokens=np.asarray(list(tokens), dtype=np.str_), trajectories=plans)
-    os.replace(tmp, p)
+    with atomic_open(p, "wb") as fh:
+        np.savez_compressed(fh, tokens=np.asarray(list(tokens), dtype=np.str_), trajectories=plans)
     return p
 
 
@@ -476,8 +472,8 @@ def write_run(
     out.mkdir(parents=True, exist_ok=True)
     write_results_csv(out / "results.csv", rows)
     summary = summarise(rows, speed_edges, name=name)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
-    (out / "summary.md").write_text(summary_markdown(summary))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    write_text_atomic(out / "summary.md", summary_markdown(summary))
     if plans is not None:
         write_plans(out / "plans.npz", [r["token"] for r in rows], plans)
     if plots:

@@ -263,8 +263,7 @@ def summarise_reports(reports: Iterable[dict]) -> tuple[int, list[tuple[str, str
 
 
 def write_skipped_csv(path: Path, skipped: Sequence[tuple[str, str, str]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as fh:
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["unit", "token", "reason"])
         w.writerows(skipped)

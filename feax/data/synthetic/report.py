@@ -19,6 +19,7 @@ import torch
 from feax.data.scene import Scene
 from feax.geometry.curvature import curvature_profile
 from feax.geometry.se2 import box_corners_np
+from feax.io import write_text_atomic
 from feax.types import PACIFICA, AgentType, PolygonType
 
 # BGR colours
@@ -211,8 +212,8 @@ def build_report(
                 cv2.imwrite(str(out / name), render_bev(scenes[i], title=f"{k} {scenes[i].token}"))
                 pics.append(name)
         rep["pictures"] = pics
-        (out / "report.json").write_text(json.dumps(rep, indent=1, sort_keys=True) + "\n")
-        (out / "report.md").write_text(format_report(rep) + "\n")
+        write_text_atomic(out / "report.json", json.dumps(rep, indent=1, sort_keys=True) + "\n")
+        write_text_atomic(out / "report.md", format_report(rep) + "\n")
     return rep
 
 

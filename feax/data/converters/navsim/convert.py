@@ -64,6 +64,7 @@ from feax.geometry.se2 import (
     to_rel_np,
     wrap_angle_np,
 )
+from feax.io import write_text_atomic
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
 
 
@@ -384,7 +385,7 @@ def convert_navsim(
     result["missing_tokens"] = missing
     path = Path(out_dir) / "missing_tokens.txt"
     if missing:
-        path.write_text("".join(f"{t}\n" for t in missing))
+        write_text_atomic(path, "".join(f"{t}\n" for t in missing))
     elif path.exists():
         path.unlink()
     return result
