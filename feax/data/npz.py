@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 import os
 import zipfile
-import zlib
 from dataclasses import dataclass
 from typing import BinaryIO, Callable, Iterable
 
@@ -99,6 +98,8 @@ def _read_header(fp: BinaryIO, key: str) -> tuple[ArrayHeader, int]:
     if dtype.hasobject or dtype.kind not in _KINDS or dtype.fields is not None or dtype.subdtype is not None:
         what = "Python objects (a pickle)" if dtype.hasobject else f"dtype {clip_text(str(dtype))}"
         raise NpzFormatError(f"holds {what}; only bool, integer, float and string arrays are read", key)
+    if dtype.itemsize == 0:  # numpy never writes these; a count of them costs nothing to declare
+        raise NpzFormatError(f"declares a dtype of zero size ({clip_text(str(dtype))})", key)
     if any(not isinstance(d, int) or d < 0 for d in shape):
         raise NpzFormatError(f"declares an invalid shape {clip_text(str(shape))}", key)
     nbytes = math.prod(shape) * dtype.itemsize
@@ -163,7 +164,7 @@ def load_npz(
         fh.seek(0)
         try:
             zf = zipfile.ZipFile(fh)
-        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, NotImplementedError) as exc:
+        except Exception as exc:  # BadZipFile, struct / value errors of a garbled directory
             raise NpzFormatError(f"not a readable .npz archive ({clip_text(str(exc))})") from None
         with zf:
             infos = {}
@@ -209,15 +210,16 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, header: ArrayHeader
             return _read_data(fp, header)
         except NpzFormatError:
             raise
-        except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, RuntimeError) as exc:
-            raise NpzFormatError(f"corrupt data ({clip_text(str(exc))})", header.key) from None
         except MemoryError:
             raise NpzFormatError(f"not enough memory for its {header.nbytes} bytes", header.key) from None
+        except Exception as exc:  # BadZipFile (CRC), zlib.error, EOFError of a corrupt stream
+            raise NpzFormatError(f"corrupt data ({clip_text(str(exc))})", header.key) from None
 
 
 def _open_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str) -> BinaryIO:
     try:
         return zf.open(info)  # type: ignore[return-value]
-    except (zipfile.BadZipFile, zlib.error, RuntimeError, NotImplementedError, ValueError, OSError, EOFError) as exc:
-        # RuntimeError: an encrypted member; NotImplementedError: an unknown compression method
+    except Exception as exc:
+        # BadZipFile (a local header that disagrees, overlapping entries), RuntimeError (an
+        # encrypted member), NotImplementedError (an unknown compression method)
         raise NpzFormatError(f"cannot be opened ({clip_text(str(exc))})", key) from None
