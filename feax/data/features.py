@@ -27,7 +27,7 @@ import numpy as np
 from safetensors import safe_open
 from safetensors.numpy import save_file
 
-from feax.io import atomic_open, atomic_path
+from feax.io import atomic_open, atomic_path, open_regular_file
 
 STORE_FORMAT = "feax-feature-store"
 STORE_VERSION = 1
@@ -77,8 +77,9 @@ def _load_index(root: Path) -> dict | None:
     if not path.exists():
         return None
     try:
-        index = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        with open_regular_file(path) as fh:  # a FIFO named index.json must not block
+            index = json.loads(fh.read().decode("utf-8"))
+    except (OSError, ValueError) as exc:  # ValueError: JSONDecodeError, UnicodeDecodeError
         raise FeatureStoreError(f"feature store index {path} is not valid JSON ({exc})") from None
     if not isinstance(index, dict) or index.get("format") != STORE_FORMAT:
         raise FeatureStoreError(f"{path} is not a feax feature store index (key 'format' must be {STORE_FORMAT!r})")
