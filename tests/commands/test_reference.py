@@ -35,7 +35,7 @@ def _verify_all(root):
 
 
 def test_reference_then_fit_on_a_generated_dataset(tmp_path):
-    root = _generate(tmp_path / "data")
+    root = _generate(tmp_path / "data", train=2, val=2, test=0)
     before = {e.file: e.sha256 for es in read_manifest(root).shards.values() for e in es}
     assert main(["reference", str(root / "train"), "--workers", "1"]) == 0  # a split folder: the root's manifest
     man = _verify_all(root)
@@ -48,7 +48,7 @@ def test_reference_then_fit_on_a_generated_dataset(tmp_path):
     # the datamodule verifies the checksums, and a fit runs on the dataset
     dm = SceneDataModule(root=str(root), generate=False, batch_size=2)
     dm.setup("fit")
-    assert len(dm.datasets["train"]) == 4
+    assert len(dm.datasets["train"]) == 2
     assert main(fit_args("il.yaml", root=root, tmp_path=tmp_path, batch_size=2)) == 0
 
 

@@ -154,19 +154,19 @@ def test_a_corrupt_member_is_one_error(tmp_path):
 
 
 def test_the_decompressed_total_and_the_caller_check_run_before_any_data(tmp_path):
-    # a decompression bomb: 400 MB of zeros in a ~400 kB file
+    # a decompression bomb: 100 MB of zeros in a ~100 kB file
     with zipfile.ZipFile(tmp_path / "bomb.npz", "w", zipfile.ZIP_DEFLATED) as zf:
         with zf.open("a.npy", "w", force_zip64=True) as fh:
-            fh.write(_declared("<f4", (100, 10**6), b""))
+            fh.write(_declared("<f4", (25, 10**6), b""))
             block = bytes(1 << 24)
-            for _ in range(400 * 10**6 // len(block)):
+            for _ in range(100 * 10**6 // len(block)):
                 fh.write(block)
-            fh.write(bytes(400 * 10**6 % len(block)))
+            fh.write(bytes(100 * 10**6 % len(block)))
     assert (tmp_path / "bomb.npz").stat().st_size < 1 << 20
     tracemalloc.start()
     try:
-        with pytest.raises(NpzFormatError, match=r"decompress to 381 MiB \(limit max_file_bytes = 95 MiB\)"):
-            load_npz(tmp_path / "bomb.npz", limits=ReadLimits(max_file_bytes=100 * 10**6))
+        with pytest.raises(NpzFormatError, match=r"decompress to 95 MiB \(limit max_file_bytes = 48 MiB\)"):
+            load_npz(tmp_path / "bomb.npz", limits=ReadLimits(max_file_bytes=50 * 10**6))
         seen = []
 
         def check(headers, read):
@@ -178,7 +178,7 @@ def test_the_decompressed_total_and_the_caller_check_run_before_any_data(tmp_pat
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert seen == [{"a": ((100, 10**6), "<f4", 400 * 10**6)}]
+    assert seen == [{"a": ((25, 10**6), "<f4", 100 * 10**6)}]
     assert peak < 20 << 20  # neither read allocated the array
 
 
