@@ -200,7 +200,7 @@ _SIZE_LIMITS = {
     "L": "max_centerline",
     "N": "max_agents",
 }
-# (key, columns) of the positions and headings every range check covers
+# keys of (n, 3) poses (x, y, heading) whose positions and headings the range checks cover
 _POSES = ("ego_history", "expert_future", "centerline", "reference_trajectory")
 
 
