@@ -20,7 +20,9 @@ import torch
 from torch import Tensor
 
 from feax.data.batch import collate_scenes, uncollate
+from feax.data.limits import clip_text
 from feax.data.scene import Scene
+from feax.errors import FeaxError
 from feax.scoring.simulator import initial_states, simulate
 from feax.scoring.subscores import aggregate, normalise_progress, score_states
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, SceneBatch
@@ -253,9 +255,17 @@ def _unroll(paths: Sequence[_Path], targets: Sequence[float], v0: float, fc, ste
 # --------------------------------------------------------------------------------------------
 # Public API
 # --------------------------------------------------------------------------------------------
+class NoCenterlineError(FeaxError, ValueError):
+    """PDM-Closed was asked to plan a scene without a route centerline (the format allows none
+    in a scene without a route); reported as one line by the CLI."""
+
+
 def _proposals(scene: Scene) -> tuple[np.ndarray, tuple]:
     if len(scene.centerline) < 2:
-        raise ValueError(f"pdm_closed: scene token {scene.token!r} has a centerline of fewer than 2 vertices")
+        raise NoCenterlineError(
+            f"pdm_closed: scene token {clip_text(scene.token)!r} has no route centerline (fewer than 2 vertices), "
+            "so PDM-Closed cannot plan it: give the scene a reference_trajectory or leave it out"
+        )
     center = np.asarray(scene.centerline, np.float64)
     paths = [_Path(center)] + [_Path(_offset_path(center, o)) for o in LATERAL_OFFSETS]
     limit = float(scene.speed_limit)

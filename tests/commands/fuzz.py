@@ -951,9 +951,9 @@ def _judge(case: Case, cmd: str, outcome: str, detail: str, root: Path, nan_poli
 
 
 def _legit_refusal(case: Case, cmd: str, detail: str) -> bool:
-    # an accepted scene file with an odd but valid token scores only with proposals of that
-    # token; a scene without a route has no centerline progress, so nothing else can fail
-    return "not in the scenes" in detail or "not found under" in detail
+    # an accepted scene file scores only with proposals of its tokens; a scene without a route
+    # (and so without a centerline) scores only with a reference_trajectory: PDM-Closed needs one
+    return "not in the scenes" in detail or "not found under" in detail or "has no route centerline" in detail
 
 
 def worst(outcomes: dict[str, tuple[str, str]]) -> str:

@@ -114,3 +114,18 @@ def test_odd_valid_tokens_reach_the_csv_in_utf8(tmp_path):
     np.savez(tmp_path / "p.npz", tokens=np.array([tok]), trajectories=LINE[None, None].astype(np.float32))
     assert _score(d, tmp_path / "p.npz", tmp_path / "s.csv") == 0
     assert _rows(tmp_path / "s.csv")[0]["token"] == tok
+
+
+def test_a_scene_without_route_or_reference_is_a_clean_error(tmp_path, capsys):
+    bare = dataclasses.replace(
+        straight_road_scene("a", with_reference=False),
+        route_lane_ids=np.zeros(0, np.int64),
+        centerline=np.zeros((0, 3), np.float32),
+    )
+    d, p = _setup(tmp_path, LINE[None, None].astype(np.float32), bare)
+    assert _score(d, p, tmp_path / "s.csv") == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == (
+        "feax: error: pdm_closed: scene token 'a' has no route centerline (fewer than 2 vertices), so PDM-Closed "
+        "cannot plan it: give the scene a reference_trajectory or leave it out"
+    )
