@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import importlib
 import io
-import math
 import os
 import zipfile
 from dataclasses import dataclass, fields
@@ -163,10 +162,14 @@ class Scene:
 
     @classmethod
     def from_arrays(
-        cls, arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None, limits: ReadLimits | None = None
+        cls,
+        arrays: dict[str, np.ndarray],
+        file: str | os.PathLike | None = None,
+        limits: ReadLimits | None = None,
+        ranges: bool = True,
     ) -> "Scene":
-        """Validate a key -> array mapping and build a Scene (raises SceneFormatError)."""
-        validate_arrays(arrays, file, limits)
+        """Validate a key -> array mapping (`validate_arrays`) and build a Scene (raises SceneFormatError)."""
+        validate_arrays(arrays, file, limits, ranges)
         kw: dict[str, Any] = {}
         for f in fields(cls):
             if f.name not in arrays:
@@ -200,8 +203,20 @@ _SIZE_LIMITS = {
     "L": "max_centerline",
     "N": "max_agents",
 }
-# keys of (n, 3) poses (x, y, heading) whose positions and headings the range checks cover
-_POSES = ("ego_history", "expert_future", "centerline", "reference_trajectory")
+_INV_SQRT2 = 0.5**0.5
+# keys of (..., 3) poses (x, y, heading)
+_POSE_KEYS = ("ego_history", "expert_future", "centerline", "reference_trajectory")
+# the keys `_range_problem` reads
+_RANGE_KEYS = frozenset(_POSE_KEYS) | {
+    "polygon_vertices",
+    "agent_boxes",
+    "agent_valid",
+    "driving_command",
+    "ego_velocity",
+    "agent_velocity",
+    "ego_acceleration",
+    "speed_limit",
+}
 
 
 def _shape_problem(
@@ -209,33 +224,42 @@ def _shape_problem(
 ) -> tuple[str, bool] | None:
     """Why a (single-scene) `shape` breaks the format's `spec_shape` or a size limit, and whether
     it is a limit (None when it is fine). Records the ragged sizes in `sizes`."""
-    shown = clip_text(str(shape))
     if len(shape) != len(spec_shape):
-        return f"shape {shown} but the format requires {len(spec_shape)} dimensions {spec_shape}", False
+        return f"shape {clip_text(str(shape))} but the format requires {len(spec_shape)} dimensions {spec_shape}", False
     for dim, want in zip(shape, spec_shape):
-        if isinstance(want, int):
+        if want.__class__ is int:
             if dim != want:
-                return f"shape {shown} but the format requires {spec_shape}", False
+                return f"shape {clip_text(str(shape))} but the format requires {spec_shape}", False
             continue
         letter, extra = (want[0], 1) if want.endswith("+1") else (want, 0)
         got = dim - extra
         if got < 0:
-            return f"shape {shown}: needs at least {extra} entries", False
+            return f"shape {clip_text(str(shape))}: needs at least {extra} entries", False
         name = _SIZE_LIMITS[letter]
         if got > getattr(limits, name):
-            return f"shape {shown}: {letter} = {got} is over the limit {name} = {getattr(limits, name)}", True
+            return (
+                f"shape {clip_text(str(shape))}: {letter} = {got} is over the limit {name} = {getattr(limits, name)}",
+                True,
+            )
         if letter in sizes and sizes[letter] != got:
-            return f"shape {shown} disagrees with the other keys' size {letter} = {sizes[letter]}", False
+            return (
+                f"shape {clip_text(str(shape))} disagrees with the other keys' size {letter} = {sizes[letter]}",
+                False,
+            )
         sizes[letter] = got
     return None
 
 
 def validate_arrays(
-    arrays: dict[str, np.ndarray], file: str | os.PathLike | None = None, limits: ReadLimits | None = None
+    arrays: dict[str, np.ndarray],
+    file: str | os.PathLike | None = None,
+    limits: ReadLimits | None = None,
+    ranges: bool = True,
 ) -> None:
     """Check one scene's arrays against the format, the reader's limits and the physical ranges
     (`feax.data.limits.ReadLimits`); raise SceneFormatError (SceneLimitError for a limit or
-    range) on the first problem, naming file, token and key."""
+    range) on the first problem, naming file, token and key. ``ranges=False`` skips the
+    physical ranges (`read_scenes` checks a shard's in one pass over all its scenes)."""
     limits = limits or read_limits()
     token = None
     if "token" in arrays:
@@ -300,92 +324,157 @@ def validate_arrays(
         fail(
             "agent_types", f"unknown agent type code {int(atypes[bad_types][0])} (valid: 0..{len(AgentType.NAMES) - 1})"
         )
-    lane_ids = set(np.asarray(arrays["polygon_ids"])[np.isin(ptypes, PolygonType.LANES)].tolist())
+    is_lane = np.zeros(ptypes.shape, bool)
+    for code in PolygonType.LANES:
+        is_lane |= ptypes == code
+    lane_ids = set(np.asarray(arrays["polygon_ids"])[is_lane].tolist())
     for rid in np.asarray(arrays["route_lane_ids"]).tolist():
         if rid not in lane_ids:
             fail("route_lane_ids", f"route lane id {rid} names no LANE / LANE_CONNECTOR polygon")
-    _check_ranges(arrays, fail, limits)
+    if ranges:
+        one = {k: np.asarray(v)[None] for k, v in arrays.items() if k in _RANGE_KEYS}
+        lengths = {k: np.asarray([np.asarray(arrays[k]).shape[0]]) for k in ("centerline", "route_lane_ids")}
+        bad_range = _range_problem(one, lengths, limits)
+        if bad_range:
+            fail(*bad_range[1:])
 
 
-def _check_ranges(arrays: dict[str, np.ndarray], fail: Callable[..., None], limits: ReadLimits) -> None:
-    """The physical ranges consumers assume (`validate_arrays` has checked dtypes and shapes)."""
+def _column_extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per scene and column, the largest absolute value, and the smallest value: (S, C) each,
+    from (S, ..., C) (NaN where a scene's rows are NaN: a shard scene without the optional key)."""
+    rows = a.reshape(a.shape[0], -1, a.shape[-1])
+    if rows.shape[1] == 0:
+        zero = np.zeros((a.shape[0], a.shape[-1]))
+        return zero, zero
+    # one contiguous pass per column: reducing the middle axis of (S, K, C) directly is ~10x slower
+    cols = np.ascontiguousarray(np.moveaxis(rows, -1, 1))
+    hi, lo = cols.max(2), cols.min(2)
+    return np.maximum(np.abs(hi), np.abs(lo)), lo
 
-    def within(key: str, xy: np.ndarray) -> None:
-        if xy.size:
-            d = np.hypot(xy[..., 0].astype(np.float64), xy[..., 1].astype(np.float64))
-            if d.max() > limits.max_distance_m:
-                fail(
+
+def _range_problem(
+    arrays: dict[str, np.ndarray], lengths: dict[str, np.ndarray], limits: ReadLimits
+) -> tuple[int, str, str, bool] | None:
+    """The first value outside the physical ranges consumers assume, over arrays with a leading
+    scene axis S (one scene: S = 1; a shard: its padded arrays, whose zero padding is in range).
+
+    Args:
+        arrays: key -> (S, ...) array; keys of the wrong dtype are skipped (validation names them).
+        lengths: "centerline", "route_lane_ids" -> (S,) valid lengths.
+        limits: the ranges.
+
+    Returns:
+        (scene index, key, problem, whether it is a limit) or None.
+    """
+
+    def floats(key: str) -> np.ndarray | None:
+        a = arrays.get(key)
+        return a if a is not None and a.dtype.kind == "f" and a.size else None
+
+    def first(bad: Any) -> int | None:
+        return int(np.flatnonzero(bad)[0]) if np.any(bad) else None
+
+    # |x|, |y| <= limit / sqrt(2) bounds the norm without computing it (almost every scene); the
+    # exact norm only for the scenes where a coordinate comes close
+    def too_far(key: str, xy: np.ndarray, absmax: np.ndarray, limit: float, what: str, name: str) -> tuple | None:
+        close = absmax[:, :2].max(1) > limit * _INV_SQRT2
+        if not close.any():
+            return None
+        d = np.zeros(len(close))
+        sub = xy[close]
+        d[close] = np.hypot(sub[..., 0].astype(np.float64), sub[..., 1].astype(np.float64)).reshape(len(sub), -1).max(1)
+        s = first(d > limit if name == "max_distance_m" else d >= limit)
+        if s is None:
+            return None
+        return s, key, what.format(f"{d[s]:.4g}") + f" (limit {name} = {limit:g})", True
+
+    with np.errstate(invalid="ignore"):
+        for key in (*_POSE_KEYS, "polygon_vertices", "agent_boxes"):
+            a = floats(key)
+            if a is None:
+                continue
+            absmax, low = _column_extremes(a)
+            got = too_far(key, a, absmax, limits.max_distance_m, "a position {} m from the ego", "max_distance_m")
+            if got:
+                return got
+            if key == "polygon_vertices":
+                continue
+            s = first(absmax[:, 2] > limits.max_heading_rad)
+            if s is not None:
+                h = a[s, ..., 2]
+                worst = float(h.flat[np.nanargmax(np.abs(h))])
+                return (
+                    s,
                     key,
-                    f"a position {d.max():.4g} m from the ego (limit max_distance_m = {limits.max_distance_m:g})",
+                    f"a heading of {worst:.4g} rad (limit max_heading_rad = {limits.max_heading_rad:.4g})",
                     True,
                 )
-
-    def headings(key: str, h: np.ndarray) -> None:
-        if h.size and np.abs(h).max() > limits.max_heading_rad:
-            fail(
-                key,
-                f"a heading of {float(h.flat[np.abs(h).argmax()]):.4g} rad (limit max_heading_rad = "
-                f"{limits.max_heading_rad:.4g})",
-                True,
-            )
-
-    def magnitude(key: str, v: np.ndarray, limit: float, name: str, unit: str) -> None:
-        if v.size:
-            m = np.hypot(v[..., 0].astype(np.float64), v[..., 1].astype(np.float64))
-            if m.max() >= limit:
-                fail(key, f"a magnitude of {m.max():.4g} {unit} (limit {name} = {limit:g})", True)
-
-    for key in _POSES:
-        if key in arrays:
-            a = np.asarray(arrays[key])
-            within(key, a[:, :2])
-            headings(key, a[:, 2])
-    within("polygon_vertices", np.asarray(arrays["polygon_vertices"]))
-    boxes = np.asarray(arrays["agent_boxes"])
-    within("agent_boxes", boxes[..., :2])
-    headings("agent_boxes", boxes[..., 2])
-    size = boxes[..., 3:]
-    if size.size and (np.abs(size).max() >= limits.max_agent_size_m):
-        fail(
-            "agent_boxes",
-            f"a box size of {np.abs(size).max():.4g} m (limit max_agent_size_m = {limits.max_agent_size_m:g})",
-            True,
-        )
-    valid = np.asarray(arrays["agent_valid"])
-    if size.size and (size[valid] <= 0).any():
-        fail("agent_boxes", "a box of non-positive length or width at a valid step", True)
-    magnitude("ego_velocity", np.asarray(arrays["ego_velocity"]), limits.max_speed_mps, "max_speed_mps", "m/s")
-    magnitude("agent_velocity", np.asarray(arrays["agent_velocity"]), limits.max_speed_mps, "max_speed_mps", "m/s")
-    magnitude(
-        "ego_acceleration",
-        np.asarray(arrays["ego_acceleration"]),
-        limits.max_acceleration_mps2,
-        "max_acceleration_mps2",
-        "m/s^2",
-    )
-    cmd = np.asarray(arrays["driving_command"])
-    if not (np.isin(cmd, (0.0, 1.0)).all() and cmd.sum() == 1):
-        fail("driving_command", "not one-hot (one 1 and three 0s)")
-    if "speed_limit" in arrays:
-        v = float(np.asarray(arrays["speed_limit"]))
-        if not (math.isnan(v) or 0 <= v < limits.max_speed_mps):
-            fail("speed_limit", f"{v:.4g} m/s is neither NaN (unknown) nor in [0, {limits.max_speed_mps:g})", True)
-    center = np.asarray(arrays["centerline"])
-    routed = np.asarray(arrays["route_lane_ids"]).shape[0] > 0
-    if len(center) < 2 and (routed or len(center) == 1):
-        fail(
+            if key == "agent_boxes":
+                s = first(absmax[:, 3:5].max(1) >= limits.max_agent_size_m)
+                if s is not None:
+                    m = absmax[s, 3:5].max()
+                    return (
+                        s,
+                        key,
+                        f"a box size of {m:.4g} m (limit max_agent_size_m = {limits.max_agent_size_m:g})",
+                        True,
+                    )
+                valid = arrays.get("agent_valid")
+                if low[:, 3:5].min() <= 0 and valid is not None and valid.dtype == bool and valid.shape == a.shape[:-1]:
+                    flat = ((a[..., 3] <= 0) | (a[..., 4] <= 0)) & valid
+                    s = first(flat.reshape(len(flat), -1).any(1))
+                    if s is not None:
+                        return s, key, "a box of non-positive length or width at a valid step", True
+        for key, limit, name, unit in (
+            ("ego_velocity", limits.max_speed_mps, "max_speed_mps", "m/s"),
+            ("agent_velocity", limits.max_speed_mps, "max_speed_mps", "m/s"),
+            ("ego_acceleration", limits.max_acceleration_mps2, "max_acceleration_mps2", "m/s^2"),
+        ):
+            a = floats(key)
+            if a is not None:
+                got = too_far(key, a, _column_extremes(a)[0], limit, "a magnitude of {} " + unit, name)
+                if got:
+                    return got
+        cmd = floats("driving_command")
+        if cmd is not None:
+            s = first(~((cmd == 0) | (cmd == 1)).all(-1) | (cmd.sum(-1) != 1))
+            if s is not None:
+                return s, "driving_command", "not one-hot (one 1 and three 0s)", False
+        speed = arrays.get("speed_limit")
+        if speed is not None and speed.dtype.kind == "f":
+            s = first(~(np.isnan(speed) | ((speed >= 0) & (speed < limits.max_speed_mps))))
+            if s is not None:
+                return (
+                    s,
+                    "speed_limit",
+                    f"{float(speed[s]):.4g} m/s is neither NaN (unknown) nor in [0, {limits.max_speed_mps:g})",
+                    True,
+                )
+    n, routed = lengths["centerline"], lengths["route_lane_ids"] > 0
+    s = first((n < 2) & (routed | (n == 1)))
+    if s is not None:
+        return (
+            s,
             "centerline",
-            f"{len(center)} vertices: a route centerline needs at least 2 (only a scene without a route may have none)",
+            f"{int(n[s])} vertices: a route centerline needs at least 2 (only a scene without a route may have none)",
+            False,
         )
-    if len(center) >= 2:
-        gap = np.hypot(*np.diff(center[:, :2].astype(np.float64), axis=0).T)
-        i = int(gap.argmax())
-        if gap[i] > limits.centerline_spacing_m * 1.01:
-            fail(
+    center = floats("centerline")
+    if center is not None and center.shape[1] >= 2:
+        step = np.diff(center[..., :2].astype(np.float64), axis=1)  # (S, L - 1, 2)
+        gap = np.hypot(step[..., 0], step[..., 1])
+        gap[np.arange(gap.shape[1]) >= (n[:, None] - 1)] = 0.0  # padding
+        s = first(gap.max(1) > limits.centerline_spacing_m * 1.01)
+        if s is not None:
+            i = int(gap[s].argmax())
+            return (
+                s,
                 "centerline",
-                f"vertices {i} and {i + 1} are {gap[i]:.4g} m apart (the format's spacing is at most "
+                f"vertices {i} and {i + 1} are {gap[s, i]:.4g} m apart (the format's spacing is at most "
                 f"{limits.centerline_spacing_m:g} m)",
+                False,
             )
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -540,8 +629,17 @@ def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> li
     path = Path(path)
     limits = limits or read_limits()
     arrays = _load_npz(path, limits)
-    parts = split_shard(arrays, path) if is_shard(arrays) else [arrays]
-    scenes = [Scene.from_arrays(a, path, limits) for a in parts]
+    if not is_shard(arrays):
+        scenes = [Scene.from_arrays(arrays, path, limits)]
+    else:
+        parts = split_shard(arrays, path)
+        scenes = [Scene.from_arrays(a, path, limits, ranges=False) for a in parts]
+        # the ranges of all scenes at once, on the padded arrays (the padding is zeros, in range)
+        lengths = {"centerline": arrays["num_centerline"], "route_lane_ids": arrays["num_route_lanes"]}
+        bad = _range_problem({k: v for k, v in arrays.items() if k in _RANGE_KEYS}, lengths, limits)
+        if bad:
+            s, key, problem, limit = bad
+            raise (SceneLimitError if limit else SceneFormatError)(path, scenes[s].token, key, problem)
     seen: set[str] = set()
     for sc in scenes:
         if sc.token in seen:

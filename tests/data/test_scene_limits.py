@@ -61,6 +61,17 @@ def test_values_outside_physical_ranges_are_refused(tmp_path, key, index, value,
     a[key] = a[key].copy()
     a[key][index] = value
     _refused(a, key, match, tmp_path, limit=True)
+    # a shard checks all its scenes in one pass over the padded arrays: the same error, the same
+    # scene named
+    from tests.commands.fuzz import stack_unchecked
+
+    good = [straight_road_scene(t, num_lanes=3, agents=[AgentSpec(9, 3.5), AgentSpec(30, 0)]).to_arrays() for t in "xy"]
+    shard = stack_unchecked([good[0], a, good[1]])
+    p = write_npz(tmp_path / "shard.npz", shard)
+    with pytest.raises(SceneLimitError, match=match) as ei:
+        read_scenes(p)
+    assert (ei.value.key, ei.value.token) == (key, "lim")
+    assert [s.token for s in read_scenes(write_npz(tmp_path / "ok.npz", stack_unchecked(good)))] == ["x", "y"]
 
 
 def test_the_ranges_are_limits_one_can_raise(tmp_path):
@@ -238,3 +249,16 @@ def test_scenes_without_polygons_or_agents_are_valid():
         route_lane_ids=np.zeros(0, np.int64),
     ).to_arrays()
     validate_arrays(a)
+
+
+def test_shard_padding_is_no_centerline_gap(tmp_path):
+    # the shorter centerline is padded with zeros up to the longer one: not a 60 m jump
+    scenes = [straight_road_scene("long"), straight_road_scene("short", x_min=-20.0, x_max=60.0)]
+    back = read_scenes(write_shard(tmp_path / "s.npz", scenes))
+    assert [len(s.centerline) for s in back] == [181, 81]
+    spread = stack_shard(scenes)
+    spread["centerline"] = spread["centerline"].copy()
+    spread["centerline"][1, 40, 0] += 5.0  # now a real gap inside the short one
+    with pytest.raises(SceneFormatError, match="vertices 39 and 40 are 6 m apart") as ei:
+        read_scenes(write_npz(tmp_path / "gap.npz", spread))
+    assert ei.value.token == "short"
