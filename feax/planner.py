@@ -239,7 +239,26 @@ class DiffusionPlanner(nn.Module):
         chain: Tensor | None = None,
         record: bool = False,
     ) -> dict[str, Tensor]:
-        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
+        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b).
+
+        Guidance differentiates the operators' costs, which torch's inference mode forbids
+        (Lightning evaluates under it by default): a guided loop then leaves inference mode and
+        works on ordinary copies of its inputs, so `sample`, `rollout` and `chain_log_prob` all
+        guide under ``Trainer(inference_mode=True)``.
+        """
+        guided = guide and len(self.guidance) > 0 and self.guidance_schedule.num_guided_steps > 0
+        if guided and torch.is_inference_mode_enabled():
+            with torch.inference_mode(False):
+                return self._loop(
+                    _ordinary_copy(batch),
+                    num_samples,
+                    noise=None if noise is None else noise.clone(),
+                    generator=generator,
+                    eta=eta,
+                    guide=guide,
+                    chain=None if chain is None else chain.clone(),
+                    record=record,
+                )
         B, G = batch.batch_size, num_samples
         dev = batch.device
         tokens, mask = self.encode(batch)
@@ -256,7 +275,7 @@ class DiffusionPlanner(nn.Module):
         else:
             x = torch.randn(B * G, self.horizon, 3, device=dev, generator=generator)
         context = None
-        if guide and len(self.guidance) and self.guidance_schedule.num_guided_steps > 0:
+        if guided:
             context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G))
         abar = self.schedule.alphas_cumprod
         states, x0s, log_probs = [x], [], []
@@ -327,16 +346,7 @@ class DiffusionPlanner(nn.Module):
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
         """
-        guide = guidance and len(self.guidance) > 0
-        if guide and torch.is_inference_mode_enabled():
-            # guidance differentiates the operators' costs, which inference mode forbids (Lightning
-            # evaluates under it by default): leave it and work on ordinary copies of the inputs
-            with torch.inference_mode(False):
-                batch = _ordinary_copy(batch)
-                noise = None if noise is None else noise.clone()
-                final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=True)["final"]
-                return self.normalizer.denormalize(self._clamp(final))
-        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guide)["final"]
+        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guidance)["final"]
         return self.normalizer.denormalize(self._clamp(final))
 
     @torch.no_grad()

@@ -75,3 +75,44 @@ def test_results_writer_with_the_ilmodule(tmp_path):
     if logged is not None:
         assert writer.summary["scores"]["pdms"] == pytest.approx(float(logged), abs=1e-5)
     assert len(list((tmp_path / "eval" / "figures" / "worst").glob("*.png"))) == 2
+
+
+def test_results_writer_under_inference_mode_draws_the_intermediates(tmp_path, monkeypatch):
+    """Lightning's default `inference_mode=True`: the worst-scene renders still get the plan before
+    guidance and the x0 of every step, equal to a re-run of the planner outside inference mode."""
+    from feax import viz
+    from feax.modules import ILModule
+
+    drawn: list[dict] = []
+    real_render = viz.render_scene
+
+    def spy(scene, plan, **kwargs):
+        drawn.append(kwargs)
+        return real_render(scene, plan, **kwargs)
+
+    monkeypatch.setattr(viz, "render_scene", spy)
+    module = ILModule(small_planner(), eval_guidance=True)
+    writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=3)
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+        callbacks=[writer],
+    )
+    assert trainer.test_loop.inference_mode  # Lightning's default, the one `feax test` runs under
+    trainer.test(module, DataLoader(scenes(), batch_size=2, collate_fn=collate_scenes), verbose=False)
+    assert len(drawn) == 3
+    batch = collate_scenes(scenes())
+    want = ev.planner_intermediates(module.eval_planner, batch, seed=module.eval_seed)  # plain no_grad
+    by_token = {t: i for i, t in enumerate(batch.tokens)}
+    tokens = [p.stem.split("_", 1)[1] for p in sorted((tmp_path / "eval" / "figures" / "worst").glob("*.png"))]
+    assert sorted(tokens) == sorted(by_token)
+    for kwargs, tok in zip(drawn, tokens):
+        i = by_token[tok]
+        torch.testing.assert_close(kwargs["plan_before_guidance"], want["plan_before_guidance"][i])
+        torch.testing.assert_close(kwargs["x0_steps"], want["x0_steps"][i])
+        # guidance ("always") moved the plan: the dashed "before guidance" plan is a different picture
+        assert not torch.allclose(kwargs["plan_before_guidance"], want["plan"][i])
