@@ -23,10 +23,11 @@ trainer:
       save_dir: runs
       name: grpo
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    # last.ckpt only (one epoch, no validation metric to rank by): every N steps and at the
+    # epoch end, so a killed run resumes (--ckpt_path last) at most N steps back
+    - class_path: feax.checkpointing.LastCheckpoint
       init_args:
-        save_last: true
-        save_top_k: 0           # last.ckpt only: one epoch, no validation metric to rank by
+        every_n_train_steps: 10   # N
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step

@@ -21,14 +21,18 @@ trainer:
       save_dir: runs
       name: il
   callbacks:
-    # best by validation PDMS, plus last.ckpt for resuming (and for the GRPO stage)
+    # best by validation PDMS (last.ckpt is LastCheckpoint's: this one writes it only beside a new best)
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         monitor: val/pdms
         mode: max
-        save_last: true
         filename: "best-epoch{epoch:03d}-pdms{val/pdms:.4f}"
         auto_insert_metric_name: false   # "val/pdms=" would put a "/" in the file name
+    # last.ckpt, the true last state (for resuming and for the GRPO stage): every N steps and at
+    # every epoch end, so a killed run resumes (--ckpt_path last) at most N steps back
+    - class_path: feax.checkpointing.LastCheckpoint
+      init_args:
+        every_n_train_steps: 50   # N: a fifth of an epoch here
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step

@@ -6,13 +6,17 @@ from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningCLI
 
 import feax.components  # noqa: F401  (short class names of built-ins resolve)
+from feax.checkpointing import find_last_checkpoint, last_checkpoint_dirs
+from feax.errors import FeaxError
 
 
 class FeaxCLI(LightningCLI):
     """LightningCLI in subclass mode for models and datamodules (``class_path: ILModule``).
 
     Modules configure their own optimisers (typed ``__init__`` parameters), so automatic
-    optimiser arguments are off.
+    optimiser arguments are off. ``--ckpt_path last`` means the newest ``last.ckpt`` of any run
+    of the configured logger (``runs/il/version_*/checkpoints/last.ckpt`` for configs/il.yaml),
+    not only of the new run's own folder (which is empty: each run gets a new version).
     """
 
     def __init__(self, *args, **kwargs) -> None:
@@ -38,3 +42,38 @@ class FeaxCLI(LightningCLI):
         if sub and self.config[sub].get("model") is not None:
             return
         super()._parse_ckpt_path()
+
+    def _resolve_last(self, subcommand: str) -> None:
+        """``ckpt_path: last`` -> the newest last.ckpt of the configured runs (`feax.checkpointing`)."""
+        kwargs = self.config_init[subcommand]
+        if kwargs.get("ckpt_path") != "last":
+            return
+        patterns = last_checkpoint_dirs(self.trainer)
+        path = find_last_checkpoint(patterns)
+        where = " or ".join(patterns)
+        if path is None:
+            if subcommand != "fit":
+                raise FeaxError(f"--ckpt_path last: no last.ckpt in {where}; give the checkpoint's path")
+            print(f"feax: --ckpt_path last: no last.ckpt in {where} yet: starting a new run")
+            kwargs["ckpt_path"] = None
+            return
+        if subcommand == "fit":
+            # a resumed run logs into a new version folder (CSVLogger would delete the old one's
+            # metrics.csv); the best-by-val checkpoint so far stays where it was written
+            into = f"; this run writes to {self.trainer.log_dir}" if self.trainer.log_dir else ""
+            print(f"feax: --ckpt_path last: resuming from {path}{into}")
+        else:
+            print(f"feax: --ckpt_path last: using {path}")
+        kwargs["ckpt_path"] = str(path)
+
+    def before_fit(self) -> None:
+        self._resolve_last("fit")
+
+    def before_validate(self) -> None:
+        self._resolve_last("validate")
+
+    def before_test(self) -> None:
+        self._resolve_last("test")
+
+    def before_predict(self) -> None:
+        self._resolve_last("predict")

@@ -3,8 +3,11 @@ NAVSIM normalisation constants. Import as ``from tests.helpers import ...``."""
 
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
+import lightning.pytorch as pl
 import numpy as np
 import torch
 
@@ -106,3 +109,18 @@ def fit_args(
     if tmp_path is not None:
         args.append(f"--trainer.default_root_dir={tmp_path}")
     return args + list(extra)
+
+
+# ---------------------------------------------------------------------------- faults
+class KillAtStep(pl.Callback):
+    """SIGKILLs its own process at the end of optimiser step `step` (a real kill: no handler, no
+    cleanup). Lightning runs checkpoint callbacks after all others, so that step's own checkpoint
+    is never written: the newest one on disk is from an earlier step. Name it in a `feax fit`
+    subprocess with ``PYTHONPATH`` at the repository: ``class_path: tests.helpers.KillAtStep``."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step >= self.step:
+            os.kill(os.getpid(), signal.SIGKILL)
