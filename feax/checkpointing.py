@@ -63,9 +63,16 @@ class LastCheckpoint(ModelCheckpoint):
             or self.dirpath is None
         ):
             return
-        path = str(Path(self.dirpath) / LAST_NAME)
-        self.last_model_path = path  # part of the saved callback state
-        trainer.save_checkpoint(path)  # all ranks (collective); rank 0 writes, atomically
+        final = Path(self.dirpath) / LAST_NAME
+        partial = final.with_name(f".{LAST_NAME}.partial")
+        self.last_model_path = str(final)  # part of the saved callback state
+        # the full state (optimiser, loops, callbacks): what resuming needs. Every rank calls it
+        # (collective) and rank 0 writes. Lightning's own write is atomic only where its temporary
+        # file shares a file system with the run; written beside last.ckpt and renamed over it, a
+        # kill at any moment leaves the previous last.ckpt whole
+        trainer.save_checkpoint(str(partial), weights_only=False)
+        if trainer.is_global_zero:
+            os.replace(partial, final)
         self._saved_step = trainer.global_step
 
     def on_train_batch_end(

@@ -7,6 +7,7 @@ from lightning.pytorch.cli import LightningCLI
 
 import feax.components  # noqa: F401  (short class names of built-ins resolve)
 from feax.checkpointing import find_last_checkpoint, last_checkpoint_dirs
+from feax.console import hide_lightning_noise
 from feax.errors import FeaxError
 
 
@@ -28,6 +29,7 @@ class FeaxCLI(LightningCLI):
         kwargs.setdefault("auto_configure_optimizers", False)
         # raise instead of printing the whole usage: `feax.cli.main` turns it into one line
         kwargs.setdefault("parser_kwargs", {"exit_on_error": False})
+        hide_lightning_noise()  # Lightning's advertisements and chatter (feax.console lists them)
         super().__init__(*args, **kwargs)
 
     def _parse_ckpt_path(self) -> None:
@@ -46,25 +48,24 @@ class FeaxCLI(LightningCLI):
     def _resolve_last(self, subcommand: str) -> None:
         """``ckpt_path: last`` -> the newest last.ckpt of the configured runs (`feax.checkpointing`)."""
         kwargs = self.config_init[subcommand]
-        if kwargs.get("ckpt_path") != "last":
-            return
-        patterns = last_checkpoint_dirs(self.trainer)
-        path = find_last_checkpoint(patterns)
-        where = " or ".join(patterns)
-        if path is None:
+        if kwargs.get("ckpt_path") == "last":
+            patterns = last_checkpoint_dirs(self.trainer)
+            path = find_last_checkpoint(patterns)
+            if path is None:
+                where = " or ".join(patterns)
+                if subcommand != "fit":
+                    raise FeaxError(f"--ckpt_path last: no last.ckpt in {where}; give the checkpoint's path")
+                print(f"feax: --ckpt_path last: no last.ckpt in {where} yet: starting a new run")
+                kwargs["ckpt_path"] = None
+                return
+            kwargs["ckpt_path"] = str(path)
             if subcommand != "fit":
-                raise FeaxError(f"--ckpt_path last: no last.ckpt in {where}; give the checkpoint's path")
-            print(f"feax: --ckpt_path last: no last.ckpt in {where} yet: starting a new run")
-            kwargs["ckpt_path"] = None
-            return
-        if subcommand == "fit":
+                print(f"feax: --ckpt_path last: using {path}")
+        if subcommand == "fit" and kwargs.get("ckpt_path"):
             # a resumed run logs into a new version folder (CSVLogger would delete the old one's
             # metrics.csv); the best-by-val checkpoint so far stays where it was written
             into = f"; this run writes to {self.trainer.log_dir}" if self.trainer.log_dir else ""
-            print(f"feax: --ckpt_path last: resuming from {path}{into}")
-        else:
-            print(f"feax: --ckpt_path last: using {path}")
-        kwargs["ckpt_path"] = str(path)
+            print(f"feax: resuming from {kwargs['ckpt_path']}{into}")
 
     def before_fit(self) -> None:
         self._resolve_last("fit")

@@ -84,7 +84,7 @@ def test_last_ckpt_every_n_steps_and_at_every_epoch_end(tmp_path, every_n, batch
     # step, the final step; each state once
     want = sorted({s for s in range(1, total + 1) if s % every_n == 0 or s % batches == 0} | {total})
     assert [s for s, _ in rec.saved] == want
-    assert {name for _, name in rec.saved} == {"last.ckpt"}
+    # each written beside last.ckpt and renamed over it: nothing else is left in the folder
     files = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
     assert files == ["last.ckpt"]
     assert load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["global_step"] == total == trainer.global_step
@@ -182,6 +182,9 @@ def test_a_killed_fit_resumes_from_last_and_ends_at_the_same_step(dataset, tmp_p
         timeout=600,
     )
     assert proc.returncode == -9, proc.stderr[-2000:]  # SIGKILL
+    # what a user saw: Lightning's info lines, without its advertisements (feax.console)
+    said = proc.stdout + proc.stderr
+    assert "GPU available:" in said and "Tip:" not in said and "litlogger" not in said
     folder = tmp_path / "runs" / "killed" / "version_0" / "checkpoints"
     left = load_checkpoint(folder / "last.ckpt")
     # newest save point before the kill: step 6 (every 3), after the epoch end at 4

@@ -105,13 +105,25 @@ def test_paper_vlm_features_config(dataset, tmp_path):
     assert main(fit_args(dataset, tmp_path, "il.yaml", "paper/il.yaml", "paper/vlm_features.yaml", extra=extra)) == 0
 
 
-def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path, capsys):
-    """`feax fit` writes last.ckpt and the best-by-val/pdms checkpoint; `feax test --ckpt_path` prints the subscores;
-    `ILModule.load_from_checkpoint` rebuilds the planner from the CLI's saved config and samples identically."""
+def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path, capsys, monkeypatch):
+    """`feax fit` writes last.ckpt and the best-by-val/pdms checkpoint; `feax test --ckpt_path` prints the subscores
+    and no feax warning, and its worst-scene renders hold the guidance pictures (under Lightning's default
+    inference mode); `ILModule.load_from_checkpoint` rebuilds the planner from the CLI's saved config and samples
+    identically."""
     import torch
 
+    from feax import viz
     from feax.data.scene import collate_scenes, load_scenes
     from feax.modules import ILModule
+
+    drawn: list[dict] = []
+    real_render = viz.render_scene
+
+    def spy(scene, plan, **kwargs):
+        drawn.append(kwargs)
+        return real_render(scene, plan, **kwargs)
+
+    monkeypatch.setattr(viz, "render_scene", spy)
 
     log = [f"--trainer.logger.init_args.save_dir={tmp_path}", "--trainer.logger.init_args.name=run"]
     args = fit_args(dataset, tmp_path, "il.yaml", extra=log)
@@ -139,8 +151,17 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
         *log,
         f"--ckpt_path={last}",
     ]
+    drawn.clear()  # the fit's validation pictures (BEVImageLogger)
     assert main(test_args) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
+    feax_lines = [ln for ln in (captured.out + captured.err).splitlines() if ln.startswith("feax:")]
+    assert all(ln.startswith("feax: wrote evaluation of") for ln in feax_lines), feax_lines
+    # the il.yaml ResultsWriter drew its worst scenes (4 test scenes) with the intermediates
+    assert len(drawn) == 4
+    for kwargs in drawn:
+        assert kwargs["plan_before_guidance"].shape == (8, 3)
+        assert kwargs["x0_steps"].shape == (5, 8, 3)  # one x0 per DDIM step of planner/feaxdrive_il.yaml
     for key in (
         "test/pdms",
         "test/nc",
