@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -114,7 +115,10 @@ def test_feature_extras_are_padded_with_masks(folder, tmp_path):
     assert float(b.extras["features"][1, 2, 0]) == 1.0 and float(b.extras["features"][0, 2, 0]) == 0.0
 
 
-def test_generates_the_default_dataset_on_first_use(tmp_path):
+def test_generates_the_default_dataset_on_first_use(tmp_path, capsys, monkeypatch):
+    import feax.data.datamodule as datamodule_module
+    from feax.data.synthetic import generate as gen
+
     dm = SceneDataModule(
         root=str(tmp_path / "auto"),
         train_size=12,
@@ -122,11 +126,35 @@ def test_generates_the_default_dataset_on_first_use(tmp_path):
         test_size=0,
         test_hard_size=0,
         shard_size=6,
-        reference_splits=[],
+        reference_splits=["val"],
         batch_size=4,
         seed=1,
     )
+    said_before: list[str] = []
+
+    def generate_dataset(*args, **kwargs):  # records what was printed before generation began
+        said_before.append(capsys.readouterr().out)
+        assert not (tmp_path / "auto").exists()
+        return gen.generate_dataset(*args, **kwargs)
+
+    monkeypatch.setattr(datamodule_module, "generate_dataset", generate_dataset)
     dm.prepare_data()
+    # the plan came first: what, where, how long (from the per-scene rates), that it is once, how to skip
+    (plan,) = said_before
+    lines = plan.strip().splitlines()
+    assert lines[0] == (
+        f"feax: no dataset in {tmp_path / 'auto'} yet: generating the synthetic benchmark there first "
+        "(a one-time cost: later runs and the GRPO stage reuse it)"
+    )
+    assert lines[1] == "feax:   15 scenes (train 12, val 3), with PDM-Closed references for the 3 val scenes, seed 1"
+    cpu = 15 * gen.SCENE_CPU_S + 3 * gen.REFERENCE_CPU_S  # 3 shards: min(3, CPUs) workers
+    workers = min(3, os.cpu_count() or 1)
+    assert f"about {gen.format_duration(cpu / workers)} with {workers} worker process" in lines[2]
+    assert f"~{cpu:,.0f} CPU-s" in lines[2]
+    assert "--data.init_args.root=PATH" in lines[3]
+    # and progress while generating (tqdm on stderr), with the time left after the first shard
+    progress = capsys.readouterr().err
+    assert "15/15 scenes" in progress and " left" in progress
     dm.setup("fit")
     assert len(dm.datasets["train"]) == 12 and len(dm.datasets["val"]) == 3
     assert (tmp_path / "auto" / "manifest.json").exists() and set(dm.stats) == {"x", "y", "heading"}

@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import time
 import zlib
 from collections import Counter
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
@@ -45,6 +47,75 @@ DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 # PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
 # evaluation splits by default; train references are opt-in (`feax reference` can add them later)
 DEFAULT_REFERENCE_SPLITS = ("val", "test", "test-hard")
+# measured CPU-seconds per accepted scene (drafts, simulation, checks, shard writing) and per
+# PDM-Closed reference, on the project's 2-core machine (`python bench/bench_generate.py`: 0.023
+# to 0.033 s per scene and 0.32 to 0.61 s per reference, quiet to busy); they set the time a
+# generation announces before it starts (`estimate_generation`)
+SCENE_CPU_S = 0.03
+REFERENCE_CPU_S = 0.4
+
+
+@dataclass(frozen=True)
+class GenerationEstimate:
+    """What a generation will make and about how long it takes.
+
+    Attributes:
+        scenes: scenes to generate (shards already on disk not counted).
+        references: of those, scenes that get a PDM-Closed reference.
+        workers: worker processes the generation will use.
+        cpu_s: estimated CPU-seconds (measured per-scene rates `SCENE_CPU_S`, `REFERENCE_CPU_S`).
+        wall_s: estimated wall seconds on `workers` free cores.
+    """
+
+    scenes: int
+    references: int
+    workers: int
+    cpu_s: float
+    wall_s: float
+
+
+def shard_cost(count: int, with_reference: bool) -> float:
+    """Estimated CPU-seconds of a shard of `count` scenes."""
+    return count * (SCENE_CPU_S + (REFERENCE_CPU_S if with_reference else 0.0))
+
+
+def estimate_generation(
+    sizes: dict[str, int],
+    shard_size: int = 250,
+    reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
+    workers: int | None = None,
+) -> GenerationEstimate:
+    """The scenes, references and time of `generate_dataset` with these arguments, from scratch.
+
+    >>> e = estimate_generation({"train": 1000, "test": 100}, reference_splits=["test"], workers=2)
+    >>> (e.scenes, e.references, e.workers, round(e.cpu_s), round(e.wall_s))
+    (1100, 100, 2, 73, 36)
+    """
+    plan = shard_plan(sizes, shard_size)
+    refs = set(reference_splits)
+    n_workers = max(1, min(workers or (os.cpu_count() or 1), len(plan)))
+    cpu = sum(shard_cost(c, s in refs) for s, _, c in plan)
+    return GenerationEstimate(
+        scenes=sum(c for _, _, c in plan),
+        references=sum(c for s, _, c in plan if s in refs),
+        workers=n_workers,
+        cpu_s=cpu,
+        wall_s=cpu / n_workers,
+    )
+
+
+def format_duration(seconds: float) -> str:
+    """A rough human duration: '40 s', '12 min', '1 h 35 min'.
+
+    >>> [format_duration(s) for s in (42, 61, 725, 5700)]
+    ['40 s', '1 min', '12 min', '1 h 35 min']
+    """
+    if seconds < 60:
+        return f"{max(10, int(round(seconds / 10.0)) * 10)} s"
+    minutes = int(round(seconds / 60.0))
+    if minutes < 60:
+        return f"{minutes} min"
+    return f"{minutes // 60} h {minutes % 60:02d} min"
 
 
 def _split_code(split: str) -> int:
@@ -243,20 +314,32 @@ def generate_dataset(
     man.write(out)
     total = sum(c for _, _, c in plan)
     bar = None
+    # time left from the work done so far on this machine: shards weighted by their estimated
+    # cost (a reference costs ~13 scenes), so the slow evaluation splits do not surprise at the end
+    cost_left = sum(shard_cost(t[4], t[6]) for t in todo)
+    cost_done = 0.0
+    started = time.monotonic()
     if progress:
         bar = tqdm(
             total=total,
             initial=sum(e.count for e in done.values()),
             unit="scene",
             desc=f"feax generate {out.name}",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} scenes [{elapsed}{postfix}]",
             dynamic_ncols=True,
         )
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
+    costs = {(t[2], t[3]): shard_cost(t[4], t[6]) for t in todo}
 
     def finish(r: dict) -> None:
+        nonlocal cost_done
         record(r["split"], r["shard"], r["entry"])
+        cost_done += costs.get((r["split"], r["shard"]), 0.0)
         if bar is not None:
             bar.update(r["entry"].count)
+            if 0 < cost_done < cost_left:
+                rate = cost_done / max(time.monotonic() - started, 1e-6)
+                bar.set_postfix_str(f"about {format_duration((cost_left - cost_done) / rate)} left", refresh=True)
         if on_shard is not None:
             on_shard(r)
 
