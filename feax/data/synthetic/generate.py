@@ -337,7 +337,9 @@ def generate_dataset(
         cost_done += costs.get((r["split"], r["shard"]), 0.0)
         if bar is not None:
             bar.update(r["entry"].count)
-            if 0 < cost_done < cost_left:
+            if cost_done >= cost_left:
+                bar.set_postfix_str("", refresh=False)
+            elif cost_done > 0:
                 rate = cost_done / max(time.monotonic() - started, 1e-6)
                 bar.set_postfix_str(f"about {format_duration((cost_left - cost_done) / rate)} left", refresh=True)
         if on_shard is not None:
