@@ -1,5 +1,4 @@
 """Polygons: strict point-in-polygon (shapely `contains` semantics) on padded, batched rings."""
-
 from __future__ import annotations
 
 from typing import Literal, overload
@@ -7,7 +6,9 @@ from typing import Literal, overload
 import torch
 from torch import Tensor
 
+
 _DENSE_LIMIT = 200_000  # M * P * V above which the bounding-box-pruned version is used
+GRID_MARGIN = 1e-6  # m: cells are grown by this before the edge test (far above float64 rounding at map scale)
 
 
 def points_in_polygons(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None) -> Tensor:
@@ -44,12 +45,7 @@ def points_in_polygons_dense(points: Tensor, polygons: Tensor, polygon_mask: Ten
     inside = (crossing.sum(-1) % 2) == 1  # (B, M, P)
     # boundary: point on a segment (collinear and within the segment's bounding box)
     cross = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-    within = (
-        (px >= torch.minimum(ax, bx))
-        & (px <= torch.maximum(ax, bx))
-        & (py >= torch.minimum(ay, by))
-        & (py <= torch.maximum(ay, by))
-    )
+    within = (px >= torch.minimum(ax, bx)) & (px <= torch.maximum(ax, bx)) & (py >= torch.minimum(ay, by)) & (py <= torch.maximum(ay, by))
     on_edge = ((cross == 0) & within).any(-1)
     inside = inside & ~on_edge
     if polygon_mask is not None:
@@ -159,6 +155,17 @@ class PolygonIndex:
             y-range meets y's band (the rightward ray can only cross those).
         convex_max: convex rings with at most this many vertices use the direct test
             (strictly left of every edge), which needs no boundary pass.
+        grid_cell: with `region`, the side (m) of the cells of a per-scene grid over the region
+            that decides most (point, polygon) pairs without the exact test (0: no grid); the
+            cells grow where the region would need more than `grid_max` per axis.
+        grid_max: most cells per axis and scene.
+
+    The grid (`_build_grid`) stores for every (cell, polygon) whether the closed cell, grown
+    by `GRID_MARGIN`, meets an edge of the polygon ("boundary") and otherwise whether it lies
+    inside (the crossing parity at the cell centre, from a scanline per cell row). A point in
+    a cell that meets no edge is at least `GRID_MARGIN` from every edge, so its strict
+    crossing-number test has a single answer, the cell's: only pairs in boundary cells run the
+    exact test, and every result is the one the exact test gives.
     """
 
     def __init__(
@@ -169,15 +176,13 @@ class PolygonIndex:
         chunk: int = 4,
         bands: int = 8,
         convex_max: int = 12,
+        grid_cell: float = 1.0,
+        grid_max: int = 256,
     ) -> None:
         B, P, V, _ = polygons.shape
         self.P = P
         self.chunk = chunk
-        nv = (
-            torch.full((B, P), V, dtype=torch.long, device=polygons.device)
-            if num_vertices is None
-            else num_vertices.long()
-        )
+        nv = torch.full((B, P), V, dtype=torch.long, device=polygons.device) if num_vertices is None else num_vertices.long()
         pmin, pmax = polygons.amin(2), polygons.amax(2)  # (B, P, 2)
         if region is not None:
             keep = ((pmin <= region[1][:, None]) & (pmax >= region[0][:, None])).all(-1) & (nv > 0)
@@ -207,29 +212,113 @@ class PolygonIndex:
         real = torch.arange(self.C, device=polygons.device) < self.nchunks[..., None]  # (B, Pk, C)
         member = (lo[..., None, :] <= j) & (hi[..., None, :] >= j) & real[..., None, :]  # (B, Pk, NB, C)
         self.band_count = member.sum(-1).flatten()  # (B * Pk * NB,)
-        self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(
-            0, 2
-        )  # member chunks first
+        self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(0, 2)  # member chunks first
         # convex rings of at most `convex_max` vertices take a direct test: strictly inside iff
         # strictly left of every (oriented) edge; zero-length edges (padding, repeats) are skipped
         Vk = polygons.shape[2]
         nxt = torch.roll(polygons, shifts=-1, dims=-2)
         e = nxt - polygons  # (B, Pk, V, 2)
-        turn = e[..., 0] * torch.roll(e, -1, -2)[..., 1] - e[..., 1] * torch.roll(e, -1, -2)[..., 0]
         vid = torch.arange(Vk, device=polygons.device)
         real_e = vid < nv[..., None]
-        turn = torch.where(real_e, turn, torch.zeros_like(turn))
+        # the turn from every real edge to the next real edge of non-zero length, cyclically:
+        # after the last real edge comes edge 0 (not the padding), repeats are stepped over
+        solid = real_e & (e != 0).any(-1)
+        big = torch.full_like(vid, Vk).expand(solid.shape)
+        cand = torch.where(solid, vid.expand(solid.shape), big)
+        later = torch.flip(torch.cummin(torch.flip(cand, [-1]), -1).values, [-1])  # min index >= i
+        later = torch.cat([later[..., 1:], big[..., :1]], -1)  # min index > i
+        nxt_i = torch.where(later < Vk, later, cand.amin(-1, keepdim=True)).clamp(max=Vk - 1)
+        e_next = torch.gather(e, -2, nxt_i[..., None].expand(*nxt_i.shape, 2))
+        turn = e[..., 0] * e_next[..., 1] - e[..., 1] * e_next[..., 0]
+        turn = torch.where(solid, turn, torch.zeros_like(turn))
         area2 = (polygons[..., 0] * nxt[..., 1] - nxt[..., 0] * polygons[..., 1]).sum(-1)  # twice the signed area
         orient = torch.sign(area2)  # +1 counter-clockwise
-        self.convex = (
-            (turn * orient[..., None] >= 0).all(-1) & (orient != 0) & (nv >= 3) & (nv <= convex_max)
-        ).flatten()
+        self.convex = ((turn * orient[..., None] >= 0).all(-1) & (orient != 0) & (nv >= 3) & (nv <= convex_max)).flatten()
         vc = int(nv.flatten()[self.convex].max()) if bool(self.convex.any()) else 0
         self.VC = vc
         if vc:
             ce = torch.cat([polygons[:, :, :vc], nxt[:, :, :vc]], -1)  # (B, Pk, vc, 4); edges past nv are zero-length
             self.convex_edges = ce.reshape(-1, vc, 4)
             self.orient = orient.flatten()
+        self.grid = None
+        if region is not None and grid_cell > 0 and self.shape[1] > 0:
+            self._build_grid(region, nv, grid_cell, grid_max)
+
+    def _build_grid(self, region: tuple[Tensor, Tensor], nv: Tensor, cell: float, max_cells: int) -> None:
+        """Per scene, the cell status of every kept polygon: (B, Gy, Gx, Pk) int8 (see the class doc)."""
+        B, Pk = self.shape
+        dev = self.pmin.device
+        dtype = self.pmin.dtype
+        d = GRID_MARGIN
+        lo = region[0].to(dtype) - 2 * d
+        hi = region[1].to(dtype) + 2 * d
+        ext = (hi - lo).clamp(min=0)
+        h = torch.maximum(torch.full((B,), cell, dtype=dtype, device=dev), ext.amax(-1) / (max_cells - 1))  # (B,)
+        n_xy = (torch.floor(ext / h[:, None]).long() + 1).clamp(max=max_cells)  # (B, 2) cells per axis
+        Gx, Gy = int(n_xy[:, 0].max()), int(n_xy[:, 1].max())
+        x0, y0 = lo[:, 0], lo[:, 1]
+        # rows: (scene, polygon, cell row) for the cell rows that meet the polygon's box
+        real = nv > 0
+        j0 = torch.floor((self.pmin[..., 1] - d - y0[:, None]) / h[:, None]).long().clamp(min=0)
+        j1 = torch.minimum(torch.floor((self.pmax[..., 1] + d - y0[:, None]) / h[:, None]).long(), n_xy[:, 1:2] - 1)
+        count = torch.where(real, (j1 - j0 + 1).clamp(min=0), torch.zeros_like(j0)).flatten()  # (B * Pk,)
+        poly = torch.repeat_interleave(torch.arange(B * Pk, device=dev), count)
+        first = torch.cumsum(count, 0) - count
+        j = j0.flatten().index_select(0, poly) + torch.arange(poly.numel(), device=dev) - first.index_select(0, poly)
+        b = torch.div(poly, Pk, rounding_mode="floor")
+        k = poly - b * Pk
+        status = torch.zeros(B * Gy * Gx * Pk, dtype=torch.int8, device=dev)
+        if poly.numel():
+            hb, xb, yb = h.index_select(0, b), x0.index_select(0, b), y0.index_select(0, b)
+            gx = n_xy[:, 0].index_select(0, b)
+            e = self.edges.reshape(B * Pk, -1, 4).index_select(0, poly)  # (Nr, V', 4)
+            ax, ay, bx, by = e.unbind(-1)
+            ys0 = (yb + j * hb - d)[:, None]
+            ys1 = (yb + (j + 1) * hb + d)[:, None]
+            dy = by - ay
+            flat = dy == 0
+            safe = torch.where(flat, torch.ones_like(dy), dy)
+            # the part of each edge inside the row's strip, as an x range grown by the margin
+            meets = (torch.minimum(ay, by) <= ys1) & (torch.maximum(ay, by) >= ys0)
+            t0 = ((ys0 - ay) / safe).clamp(0, 1)
+            t1 = ((ys1 - ay) / safe).clamp(0, 1)
+            xa = torch.where(flat, ax, ax + t0 * (bx - ax))
+            xb_ = torch.where(flat, bx, ax + t1 * (bx - ax))
+            hcol = hb[:, None]
+            c0 = torch.floor((torch.minimum(xa, xb_) - d - xb[:, None]) / hcol).long()
+            c1 = torch.floor((torch.maximum(xa, xb_) + d - xb[:, None]) / hcol).long()
+            meets = meets & (c1 >= 0) & (c0 <= gx[:, None] - 1)
+            c0 = c0.clamp(0, Gx - 1)
+            c1 = c1.clamp(-1, Gx - 1)
+            diff = torch.zeros(poly.numel(), Gx + 1, dtype=torch.int32, device=dev)
+            one = meets.to(torch.int32)
+            diff.scatter_add_(1, c0, one)
+            diff.scatter_add_(1, c1 + 1, -one)
+            boundary = torch.cumsum(diff, 1)[:, :Gx] > 0  # (Nr, Gx)
+            # crossings of the row's centre line (the exact test's half-open rule), by column
+            yc = (yb + (j + 0.5) * hb)[:, None]
+            straddle = (ay > yc) != (by > yc)
+            xc = ax + (yc - ay) * (bx - ax) / safe
+            cc = torch.floor((xc - xb[:, None]) / hcol).clamp(-1, Gx).long()
+            cross = torch.zeros(poly.numel(), Gx + 2, dtype=torch.int32, device=dev)
+            cross.scatter_add_(1, cc + 1, straddle.to(torch.int32))
+            right = torch.flip(torch.cumsum(torch.flip(cross, [1]), 1), [1])[:, 2:]  # crossings in later columns
+            st = torch.where(boundary, 2, (right % 2).to(torch.int32)).to(torch.int8)  # (Nr, Gx)
+            cols = torch.arange(Gx, device=dev)
+            idx = (((b * Gy + j) * Gx)[:, None] + cols) * Pk + k[:, None]
+            status[idx.flatten()] = st.flatten()
+        self.grid = (status.view(B * Gy * Gx, Pk), x0, y0, h, n_xy, Gx, Gy)
+
+    def _grid_status(self, points: Tensor) -> Tensor:
+        """(B, M, 2) points -> (B, M, Pk) int8 status (0 outside, 1 inside, 2 run the exact test)."""
+        status, x0, y0, h, n_xy, Gx, Gy = self.grid
+        B, M, _ = points.shape
+        ci = torch.floor((points[..., 0] - x0[:, None]) / h[:, None])
+        cj = torch.floor((points[..., 1] - y0[:, None]) / h[:, None])
+        ok = (ci >= 0) & (cj >= 0) & (ci < n_xy[:, None, 0]) & (cj < n_xy[:, None, 1])
+        cell = (torch.arange(B, device=points.device)[:, None] * Gy + cj.clamp(0, Gy - 1).long()) * Gx + ci.clamp(0, Gx - 1).long()
+        st = status.index_select(0, cell.flatten()).view(B, M, -1)
+        return torch.where(ok[..., None], st, torch.full_like(st, 2))
 
     def _band(self, y: Tensor, y0: Tensor, h: Tensor) -> Tensor:
         return torch.clamp(torch.floor((y - y0) / h), 0, self.bands - 1).long()
@@ -260,15 +349,27 @@ class PolygonIndex:
             return res, cols
         pmin = torch.gather(self.pmin, 1, pidx[..., None].expand(-1, -1, 2))
         pmax = torch.gather(self.pmax, 1, pidx[..., None].expand(-1, -1, 2))
-        px, py = points[..., 0, None], points[..., 1, None]
-        cand = (
-            (px > pmin[:, None, :, 0])
-            & (px < pmax[:, None, :, 0])
-            & (py > pmin[:, None, :, 1])
-            & (py < pmax[:, None, :, 1])
-        )
-        cand = cand & pvalid[:, None, :]
-        flat = torch.nonzero(cand.flatten()).squeeze(1)  # flat (b, m, p) index, 1-D gathers are fastest
+        if self.grid is not None:
+            # the grid decides every pair whose cell meets no edge; the others go on below
+            st = torch.gather(self._grid_status(points), 2, pidx[:, None, :].expand(B, M, Pc))
+            res = (st == 1) & pvalid[:, None, :]
+            flat = torch.nonzero(((st == 2) & pvalid[:, None, :]).flatten()).squeeze(1)
+            if flat.numel() == 0:
+                return res, cols
+            bm = torch.div(flat, Pc, rounding_mode="floor")
+            p = flat - bm * Pc
+            q = points.reshape(-1, 2).index_select(0, bm)
+            pi = torch.div(bm, M, rounding_mode="floor") * Pc + p
+            lo = pmin.reshape(-1, 2).index_select(0, pi)
+            hi = pmax.reshape(-1, 2).index_select(0, pi)
+            inbox = (q > lo).all(-1) & (q < hi).all(-1)  # strictly inside the box, else outside
+            res.view(-1)[flat] = False
+            flat = flat[inbox]
+        else:
+            px, py = points[..., 0, None], points[..., 1, None]
+            cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
+            cand = cand & pvalid[:, None, :]
+            flat = torch.nonzero(cand.flatten()).squeeze(1)  # flat (b, m, p) index, 1-D gathers are fastest
         if flat.numel() == 0:
             return res, cols
         bm = torch.div(flat, Pc, rounding_mode="floor")
@@ -320,16 +421,9 @@ class PolygonIndex:
         if sel.numel():
             ax, ay, bx, by, xs, ys = (v.index_select(0, sel) for v in (ax, ay, bx, by, x, y))
             cross = (bx - ax) * (ys - ay) - (by - ay) * (xs - ax)
-            within = (
-                (xs >= torch.minimum(ax, bx))
-                & (xs <= torch.maximum(ax, bx))
-                & (ys >= torch.minimum(ay, by))
-                & (ys <= torch.maximum(ay, by))
-            )
+            within = (xs >= torch.minimum(ax, bx)) & (xs <= torch.maximum(ax, bx)) & (ys >= torch.minimum(ay, by)) & (ys <= torch.maximum(ay, by))
             on_edge = ((cross == 0) & within).any(-1)
-            boundary = torch.zeros(n, dtype=torch.long, device=dev).index_add_(
-                0, pair.index_select(0, sel), on_edge.long()
-            )
+            boundary = torch.zeros(n, dtype=torch.long, device=dev).index_add_(0, pair.index_select(0, sel), on_edge.long())
             inside = inside & (boundary == 0)
         res.view(-1)[flat] = inside
         return res, cols
