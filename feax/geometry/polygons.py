@@ -307,18 +307,35 @@ class PolygonIndex:
             cols = torch.arange(Gx, device=dev)
             idx = (((b * Gy + j) * Gx)[:, None] + cols) * Pk + k[:, None]
             status[idx.flatten()] = st.flatten()
-        self.grid = (status.view(B * Gy * Gx, Pk), x0, y0, h, n_xy, Gx, Gy)
+        # per cell, its (polygon, status) entries that are not "outside", in cell order
+        nz = torch.nonzero(status).squeeze(1)
+        cell_of = torch.div(nz, Pk, rounding_mode="floor")
+        counts = torch.bincount(cell_of, minlength=B * Gy * Gx)
+        start = torch.cumsum(counts, 0) - counts
+        self.grid = (counts, start, nz - cell_of * Pk, status.index_select(0, nz), x0, y0, h, n_xy, Gx, Gy)
 
-    def _grid_status(self, points: Tensor) -> Tensor:
-        """(B, M, 2) points -> (B, M, Pk) int8 status (0 outside, 1 inside, 2 run the exact test)."""
-        status, x0, y0, h, n_xy, Gx, Gy = self.grid
+    def _grid_cells(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, M, 2) points -> (B * M,) flat cell index and (B * M,) bool "inside the grid"."""
+        counts, start, e_poly, e_status, x0, y0, h, n_xy, Gx, Gy = self.grid
         B, M, _ = points.shape
         ci = torch.floor((points[..., 0] - x0[:, None]) / h[:, None])
         cj = torch.floor((points[..., 1] - y0[:, None]) / h[:, None])
         ok = (ci >= 0) & (cj >= 0) & (ci < n_xy[:, None, 0]) & (cj < n_xy[:, None, 1])
         cell = (torch.arange(B, device=points.device)[:, None] * Gy + cj.clamp(0, Gy - 1).long()) * Gx + ci.clamp(0, Gx - 1).long()
-        st = status.index_select(0, cell.flatten()).view(B, M, -1)
-        return torch.where(ok[..., None], st, torch.full_like(st, 2))
+        return cell.flatten(), ok.flatten()
+
+    def _grid_status(self, points: Tensor) -> Tensor:
+        """(B, M, 2) points -> (B, M, Pk) int8 status (0 outside, 1 inside, 2 run the exact test)."""
+        counts, start, e_poly, e_status = self.grid[:4]
+        B, M, _ = points.shape
+        cell, ok = self._grid_cells(points)
+        out = torch.zeros(B * M, self.shape[1], dtype=torch.int8, device=points.device)
+        n = counts.index_select(0, cell)
+        pt = torch.repeat_interleave(torch.arange(B * M, device=points.device), n)
+        e = start.index_select(0, cell).index_select(0, pt) + torch.arange(pt.numel(), device=points.device) - (torch.cumsum(n, 0) - n).index_select(0, pt)
+        out[pt, e_poly.index_select(0, e)] = e_status.index_select(0, e)
+        out[~ok] = 2
+        return out.view(B, M, -1)
 
     def _band(self, y: Tensor, y0: Tensor, h: Tensor) -> Tensor:
         return torch.clamp(torch.floor((y - y0) / h), 0, self.bands - 1).long()
@@ -349,11 +366,24 @@ class PolygonIndex:
             return res, cols
         pmin = torch.gather(self.pmin, 1, pidx[..., None].expand(-1, -1, 2))
         pmax = torch.gather(self.pmax, 1, pidx[..., None].expand(-1, -1, 2))
-        if self.grid is not None:
-            # the grid decides every pair whose cell meets no edge; the others go on below
-            st = torch.gather(self._grid_status(points), 2, pidx[:, None, :].expand(B, M, Pc))
-            res = (st == 1) & pvalid[:, None, :]
-            flat = torch.nonzero(((st == 2) & pvalid[:, None, :]).flatten()).squeeze(1)
+        if self.grid is not None and bool(self._grid_cells(points)[1].all()):
+            # the grid decides every pair whose cell meets no edge (its stored entries are the
+            # cells' polygons that are not "outside"); the boundary pairs go on below
+            counts, start, e_poly, e_status = self.grid[:4]
+            cell, _ = self._grid_cells(points)
+            n = counts.index_select(0, cell)
+            pt = torch.repeat_interleave(torch.arange(B * M, device=dev), n)
+            e = start.index_select(0, cell).index_select(0, pt) + torch.arange(pt.numel(), device=dev) - (torch.cumsum(n, 0) - n).index_select(0, pt)
+            b_of = torch.div(pt, M, rounding_mode="floor")
+            colmap = torch.full((B, P + 1), -1, dtype=torch.long, device=dev)
+            colmap.scatter_(1, torch.where(pvalid, pidx, P), torch.arange(Pc, device=dev).expand(B, Pc).contiguous())
+            c = colmap[:, :P].reshape(-1).index_select(0, b_of * P + e_poly.index_select(0, e))
+            st = e_status.index_select(0, e)
+            use = c >= 0  # polygons outside `near` (or masked out) contain none of these points
+            pt, c, st = pt[use], c[use], st[use]
+            flat_all = pt * Pc + c
+            res.view(-1)[flat_all[st == 1]] = True
+            flat = flat_all[st == 2]
             if flat.numel() == 0:
                 return res, cols
             bm = torch.div(flat, Pc, rounding_mode="floor")
@@ -363,7 +393,6 @@ class PolygonIndex:
             lo = pmin.reshape(-1, 2).index_select(0, pi)
             hi = pmax.reshape(-1, 2).index_select(0, pi)
             inbox = (q > lo).all(-1) & (q < hi).all(-1)  # strictly inside the box, else outside
-            res.view(-1)[flat] = False
             flat = flat[inbox]
         else:
             px, py = points[..., 0, None], points[..., 1, None]

@@ -341,17 +341,86 @@ def _interp(progress: Tensor, states: Tensor, n: Tensor, q: Tensor) -> Tensor:
 
 def _project(xy: Tensor, progress: Tensor, n: Tensor, pts: Tensor) -> Tensor:
     """GEOS ``LineString.project`` of (R, K, 2) points onto padded polylines (R, C, 2) -> (R, K)."""
-    a, d = xy[:, :-1], xy[:, 1:] - xy[:, :-1]
-    l2 = (d * d).sum(-1)  # (R, C-1)
-    rel = pts[:, :, None, :] - a[:, None]
-    t = (rel * d[:, None]).sum(-1) / torch.where(l2 > 0, l2, torch.ones_like(l2))[:, None]
+    ax, ay = xy[:, :-1, 0], xy[:, :-1, 1]
+    dx, dy = xy[:, 1:, 0] - ax, xy[:, 1:, 1] - ay
+    l2 = dx * dx + dy * dy  # (R, C-1)
+    rx, ry = pts[..., 0, None] - ax[:, None], pts[..., 1, None] - ay[:, None]  # (R, K, C-1)
+    t = (rx * dx[:, None] + ry * dy[:, None]) / torch.where(l2 > 0, l2, torch.ones_like(l2))[:, None]
     t = torch.where(l2[:, None] > 0, t.clamp(0.0, 1.0), torch.zeros_like(t))
-    dist = ((rel - t[..., None] * d[:, None]) ** 2).sum(-1)
-    valid = torch.arange(a.shape[1], device=xy.device)[None] < (n - 1)[:, None]
+    ex, ey = rx - t * dx[:, None], ry - t * dy[:, None]
+    dist = ex * ex + ey * ey
+    valid = torch.arange(ax.shape[1], device=xy.device)[None] < (n - 1)[:, None]
     dist = torch.where(valid[:, None], dist, torch.full_like(dist, float("inf")))
     j = dist.argmin(-1)  # first segment on ties
     s_lo, s_hi = progress.gather(1, j), progress.gather(1, j + 1)
     return s_lo + t.gather(2, j[..., None]).squeeze(-1) * (s_hi - s_lo)
+
+
+def _project_near(xy: Tensor, progress: Tensor, n: Tensor, rows: Tensor, pts: Tensor, bound: Tensor, chunk: int = 16) -> Tensor:
+    """`_project` of points known to lie within `bound` of their polyline, evaluating only the
+    segments that can be that close.
+
+    Segments are grouped in chunks of `chunk` with bounding boxes; a chunk farther than
+    `bound` from the point holds no segment as close as the nearest one, so the minimum (and
+    the first segment attaining it) is found among the others, with `_project`'s formulas.
+
+    Args:
+        xy: (R, C, 2) polylines (padding repeats the last vertex), progress: (R, C), n: (R,);
+        rows: (H,) polyline of each point, pts: (H, 2), bound: (H,) m.
+
+    Returns:
+        (H,) arc length.
+    """
+    R, C, _ = xy.shape
+    S = C - 1
+    pad = (-S) % chunk
+    a = torch.cat([xy[:, :-1], xy[:, -1:].expand(R, pad, 2)], 1)
+    b = torch.cat([xy[:, 1:], xy[:, -1:].expand(R, pad, 2)], 1)
+    NC = (S + pad) // chunk
+    ends = torch.cat([a, b], -1).reshape(R, NC, chunk, 4)
+    lo_x = torch.minimum(ends[..., 0], ends[..., 2]).amin(-1)
+    hi_x = torch.maximum(ends[..., 0], ends[..., 2]).amax(-1)
+    lo_y = torch.minimum(ends[..., 1], ends[..., 3]).amin(-1)
+    hi_y = torch.maximum(ends[..., 1], ends[..., 3]).amax(-1)
+    px, py = pts[:, 0, None], pts[:, 1, None]
+    gx = torch.clamp(torch.maximum(lo_x[rows] - px, px - hi_x[rows]), min=0)
+    gy = torch.clamp(torch.maximum(lo_y[rows] - py, py - hi_y[rows]), min=0)
+    near = gx * gx + gy * gy <= (bound * bound)[:, None]  # (H, NC)
+    qi, ci = torch.nonzero(near, as_tuple=True)
+    qi = qi.repeat_interleave(chunk)
+    si = (ci[:, None] * chunk + torch.arange(chunk, device=xy.device)).flatten()
+    keep = si < (n[rows[qi]] - 1)
+    qi, si = qi[keep], si[keep]
+    r = rows[qi]
+    ax, ay = a[r, si, 0], a[r, si, 1]
+    dx, dy = b[r, si, 0] - ax, b[r, si, 1] - ay
+    l2 = dx * dx + dy * dy
+    rx, ry = pts[qi, 0] - ax, pts[qi, 1] - ay
+    t = (rx * dx + ry * dy) / torch.where(l2 > 0, l2, torch.ones_like(l2))
+    t = torch.where(l2 > 0, t.clamp(0.0, 1.0), torch.zeros_like(t))
+    ex, ey = rx - t * dx, ry - t * dy
+    dist = ex * ex + ey * ey
+    H = pts.shape[0]
+    best = torch.full((H,), float("inf"), dtype=dist.dtype, device=xy.device).scatter_reduce(0, qi, dist, reduce="amin")
+    first = torch.full((H,), S + chunk, dtype=torch.long, device=xy.device)
+    first = first.scatter_reduce(0, qi[dist == best[qi]], si[dist == best[qi]], reduce="amin")
+    if bool((first >= S + chunk).any()):  # no segment within the bound: fall back to all of them
+        miss = torch.nonzero(first >= S + chunk).squeeze(1)
+        out = torch.empty(H, dtype=xy.dtype, device=xy.device)
+        out[miss] = _project(xy[rows[miss]], progress[rows[miss]], n[rows[miss]], pts[miss, None]).squeeze(1)
+        ok = torch.nonzero(first < S + chunk).squeeze(1)
+        if ok.numel():
+            out[ok] = _project_near(xy, progress, n, rows[ok], pts[ok], bound[ok], chunk)
+        return out
+    # t of the chosen segment, recomputed with the same formulas
+    r = rows
+    ax, ay = a[r, first, 0], a[r, first, 1]
+    dx, dy = b[r, first, 0] - ax, b[r, first, 1] - ay
+    l2 = dx * dx + dy * dy
+    t = ((pts[:, 0] - ax) * dx + (pts[:, 1] - ay) * dy) / torch.where(l2 > 0, l2, torch.ones_like(l2))
+    t = torch.where(l2 > 0, t.clamp(0.0, 1.0), torch.zeros_like(t))
+    s_lo, s_hi = progress[r, first], progress[r, first + 1]
+    return s_lo + t * (s_hi - s_lo)
 
 
 def _corridor_hits(corr: Tensor, corr_n: Tensor, rows: Tensor, obj: tuple, radius: float = HW, chunk: int = 8) -> Tensor:
@@ -516,7 +585,7 @@ class _LeadObjects:
         self.progress, self.paths, self.n, self.length = bt.progress, bt.paths, bt.n, bt.length
 
 
-def _lead_candidates(bt: "_Batch", maps: tuple, chunk: int = 2048) -> tuple[Tensor, Tensor, _LeadObjects]:
+def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadObjects]:
     """Corridor hits of every forecast map and the hit objects' progress along each path.
 
     Returns:
@@ -552,10 +621,10 @@ def _lead_candidates(bt: "_Batch", maps: tuple, chunk: int = 2048) -> tuple[Tens
         rows = bt.progress.reshape(B * NUM_PATHS, -1)
         xy = bt.paths[..., :2].reshape(B * NUM_PATHS, -1, 2)
         n = bt.n[:, None].expand(B, NUM_PATHS).reshape(-1)
-        out = torch.empty(bi.numel(), dtype=torch.float64)
-        for i in range(0, bi.numel(), chunk):  # bounded (chunk, C) intermediates
-            rr = r[i : i + chunk]
-            out[i : i + chunk] = _project(xy[rr], rows[rr], n[rr], pts[i : i + chunk, None]).squeeze(1)
+        # a hit centroid lies within the corridor's reach of the path: sqrt(2) half widths
+        # (square caps) plus the object's circumradius
+        bound = math.sqrt(2) * HW + torch.hypot(maps[4][bi, mi, on], maps[5][bi, mi, on]) + 1e-6
+        out = _project_near(xy, rows, n, r, pts, bound)
         prog[bi, pi, mi, ni] = out
     return hits, prog, _LeadObjects(bt, sel, valid)
 

@@ -7,7 +7,7 @@ and on the grid's own lines, for random simple (also non-convex) rings.
 import numpy as np
 import pytest
 import torch
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
@@ -73,11 +73,13 @@ def _edge_distance(pts: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
 ring_st = st.lists(st.tuples(st.integers(-6, 6), st.integers(-6, 6)), min_size=3, max_size=9, unique=True)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(rings=st.lists(ring_st, min_size=1, max_size=4), seed=st.integers(0, 2**31 - 1), cell=st.sampled_from([0.5, 1.0, 0.7]))
 def test_grid_equals_exact_test_on_integer_rings(rings, seed, cell):
     # integer vertices put edges exactly on cell borders and make many points lie exactly on edges
     rings = [np.array(r, np.float64) for r in rings]
+    # order the vertices around their mean: star-shaped, so mostly simple (non-convex as well)
+    rings = [r[np.argsort(np.arctan2(*(r - r.mean(0)).T[::-1]), kind="stable")] for r in rings]
     assume(all(Polygon(r).is_valid and Polygon(r).area > 0 for r in rings))  # the scene format's simple rings
     pts = _query_points(np.random.default_rng(seed), rings, 60, cell)
     _compare(rings, pts, cell)
