@@ -1,11 +1,11 @@
 """Polygons: strict point-in-polygon (shapely `contains` semantics) on padded, batched rings."""
+
 from __future__ import annotations
 
 from typing import Literal, overload
 
 import torch
 from torch import Tensor
-
 
 _DENSE_LIMIT = 200_000  # M * P * V above which the bounding-box-pruned version is used
 GRID_MARGIN = 1e-6  # m: cells are grown by this before the edge test (far above float64 rounding at map scale)
@@ -45,7 +45,12 @@ def points_in_polygons_dense(points: Tensor, polygons: Tensor, polygon_mask: Ten
     inside = (crossing.sum(-1) % 2) == 1  # (B, M, P)
     # boundary: point on a segment (collinear and within the segment's bounding box)
     cross = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-    within = (px >= torch.minimum(ax, bx)) & (px <= torch.maximum(ax, bx)) & (py >= torch.minimum(ay, by)) & (py <= torch.maximum(ay, by))
+    within = (
+        (px >= torch.minimum(ax, bx))
+        & (px <= torch.maximum(ax, bx))
+        & (py >= torch.minimum(ay, by))
+        & (py <= torch.maximum(ay, by))
+    )
     on_edge = ((cross == 0) & within).any(-1)
     inside = inside & ~on_edge
     if polygon_mask is not None:
@@ -182,7 +187,11 @@ class PolygonIndex:
         B, P, V, _ = polygons.shape
         self.P = P
         self.chunk = chunk
-        nv = torch.full((B, P), V, dtype=torch.long, device=polygons.device) if num_vertices is None else num_vertices.long()
+        nv = (
+            torch.full((B, P), V, dtype=torch.long, device=polygons.device)
+            if num_vertices is None
+            else num_vertices.long()
+        )
         pmin, pmax = polygons.amin(2), polygons.amax(2)  # (B, P, 2)
         if region is not None:
             keep = ((pmin <= region[1][:, None]) & (pmax >= region[0][:, None])).all(-1) & (nv > 0)
@@ -212,7 +221,9 @@ class PolygonIndex:
         real = torch.arange(self.C, device=polygons.device) < self.nchunks[..., None]  # (B, Pk, C)
         member = (lo[..., None, :] <= j) & (hi[..., None, :] >= j) & real[..., None, :]  # (B, Pk, NB, C)
         self.band_count = member.sum(-1).flatten()  # (B * Pk * NB,)
-        self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(0, 2)  # member chunks first
+        self.band_chunks = torch.argsort((~member).to(torch.int8), dim=-1, stable=True).flatten(
+            0, 2
+        )  # member chunks first
         # convex rings of at most `convex_max` vertices take a direct test: strictly inside iff
         # strictly left of every (oriented) edge; zero-length edges (padding, repeats) are skipped
         Vk = polygons.shape[2]
@@ -233,7 +244,9 @@ class PolygonIndex:
         turn = torch.where(solid, turn, torch.zeros_like(turn))
         area2 = (polygons[..., 0] * nxt[..., 1] - nxt[..., 0] * polygons[..., 1]).sum(-1)  # twice the signed area
         orient = torch.sign(area2)  # +1 counter-clockwise
-        self.convex = ((turn * orient[..., None] >= 0).all(-1) & (orient != 0) & (nv >= 3) & (nv <= convex_max)).flatten()
+        self.convex = (
+            (turn * orient[..., None] >= 0).all(-1) & (orient != 0) & (nv >= 3) & (nv <= convex_max)
+        ).flatten()
         vc = int(nv.flatten()[self.convex].max()) if bool(self.convex.any()) else 0
         self.VC = vc
         if vc:
@@ -321,7 +334,9 @@ class PolygonIndex:
         ci = torch.floor((points[..., 0] - x0[:, None]) / h[:, None])
         cj = torch.floor((points[..., 1] - y0[:, None]) / h[:, None])
         ok = (ci >= 0) & (cj >= 0) & (ci < n_xy[:, None, 0]) & (cj < n_xy[:, None, 1])
-        cell = (torch.arange(B, device=points.device)[:, None] * Gy + cj.clamp(0, Gy - 1).long()) * Gx + ci.clamp(0, Gx - 1).long()
+        cell = (torch.arange(B, device=points.device)[:, None] * Gy + cj.clamp(0, Gy - 1).long()) * Gx + ci.clamp(
+            0, Gx - 1
+        ).long()
         return cell.flatten(), ok.flatten()
 
     def _grid_status(self, points: Tensor) -> Tensor:
@@ -332,7 +347,11 @@ class PolygonIndex:
         out = torch.zeros(B * M, self.shape[1], dtype=torch.int8, device=points.device)
         n = counts.index_select(0, cell)
         pt = torch.repeat_interleave(torch.arange(B * M, device=points.device), n)
-        e = start.index_select(0, cell).index_select(0, pt) + torch.arange(pt.numel(), device=points.device) - (torch.cumsum(n, 0) - n).index_select(0, pt)
+        e = (
+            start.index_select(0, cell).index_select(0, pt)
+            + torch.arange(pt.numel(), device=points.device)
+            - (torch.cumsum(n, 0) - n).index_select(0, pt)
+        )
         out[pt, e_poly.index_select(0, e)] = e_status.index_select(0, e)
         out[~ok] = 2
         return out.view(B, M, -1)
@@ -373,7 +392,11 @@ class PolygonIndex:
             cell, _ = self._grid_cells(points)
             n = counts.index_select(0, cell)
             pt = torch.repeat_interleave(torch.arange(B * M, device=dev), n)
-            e = start.index_select(0, cell).index_select(0, pt) + torch.arange(pt.numel(), device=dev) - (torch.cumsum(n, 0) - n).index_select(0, pt)
+            e = (
+                start.index_select(0, cell).index_select(0, pt)
+                + torch.arange(pt.numel(), device=dev)
+                - (torch.cumsum(n, 0) - n).index_select(0, pt)
+            )
             b_of = torch.div(pt, M, rounding_mode="floor")
             colmap = torch.full((B, P + 1), -1, dtype=torch.long, device=dev)
             colmap.scatter_(1, torch.where(pvalid, pidx, P), torch.arange(Pc, device=dev).expand(B, Pc).contiguous())
@@ -396,7 +419,12 @@ class PolygonIndex:
             flat = flat[inbox]
         else:
             px, py = points[..., 0, None], points[..., 1, None]
-            cand = (px > pmin[:, None, :, 0]) & (px < pmax[:, None, :, 0]) & (py > pmin[:, None, :, 1]) & (py < pmax[:, None, :, 1])
+            cand = (
+                (px > pmin[:, None, :, 0])
+                & (px < pmax[:, None, :, 0])
+                & (py > pmin[:, None, :, 1])
+                & (py < pmax[:, None, :, 1])
+            )
             cand = cand & pvalid[:, None, :]
             flat = torch.nonzero(cand.flatten()).squeeze(1)  # flat (b, m, p) index, 1-D gathers are fastest
         if flat.numel() == 0:
@@ -450,9 +478,16 @@ class PolygonIndex:
         if sel.numel():
             ax, ay, bx, by, xs, ys = (v.index_select(0, sel) for v in (ax, ay, bx, by, x, y))
             cross = (bx - ax) * (ys - ay) - (by - ay) * (xs - ax)
-            within = (xs >= torch.minimum(ax, bx)) & (xs <= torch.maximum(ax, bx)) & (ys >= torch.minimum(ay, by)) & (ys <= torch.maximum(ay, by))
+            within = (
+                (xs >= torch.minimum(ax, bx))
+                & (xs <= torch.maximum(ax, bx))
+                & (ys >= torch.minimum(ay, by))
+                & (ys <= torch.maximum(ay, by))
+            )
             on_edge = ((cross == 0) & within).any(-1)
-            boundary = torch.zeros(n, dtype=torch.long, device=dev).index_add_(0, pair.index_select(0, sel), on_edge.long())
+            boundary = torch.zeros(n, dtype=torch.long, device=dev).index_add_(
+                0, pair.index_select(0, sel), on_edge.long()
+            )
             inside = inside & (boundary == 0)
         res.view(-1)[flat] = inside
         return res, cols

@@ -39,6 +39,7 @@ pedestrians and bicycles, each by distance to the ego centre), where navsim take
 its STR-tree order; NaN poses (navsim's zero-speed-limit stand-still case, 0 / 0 in IDM) become
 (0, 0, 0) of the scene frame, where navsim puts them at the map origin.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,6 +52,7 @@ from torch import Tensor
 
 from feax.data.batch import collate_scenes, uncollate
 from feax.data.scene import Scene
+from feax.geometry.se2 import boxes_overlap, boxes_overlap_np, normalize_angle_np
 from feax.scoring.simulator import initial_states, simulate
 from feax.scoring.subscores import aggregate, normalise_progress, score_states
 from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, SceneBatch
@@ -85,31 +87,6 @@ HALF_PI = math.pi / 2.0
 # --------------------------------------------------------------------------------------------
 # Per-scene preparation (numpy, float64)
 # --------------------------------------------------------------------------------------------
-def _normalize(a):
-    return np.arctan2(np.sin(a), np.cos(a))
-
-
-def _box_corners_np(x, y, h, hl, hw):
-    """nuPlan ``OrientedBox.all_corners``: (n,) -> (n, 4, 2) in the order FL, RL, RR, FR."""
-    out = []
-    for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)):
-        out.append(np.stack([x + (lat * np.cos(h + HALF_PI) + lon * np.cos(h)), y + (lat * np.sin(h + HALF_PI) + lon * np.sin(h))], -1))
-    return np.stack(out, -2)
-
-
-def _sat_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Closed overlap of convex quads a (..., 4, 2), b (..., 4, 2) (broadcast)."""
-    out = np.ones(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]), bool)
-    for poly in (a, b):
-        for i in range(2):
-            e = poly[..., (i + 1) % 4, :] - poly[..., i, :]
-            ax = np.stack([-e[..., 1], e[..., 0]], -1)[..., None, :]
-            pa = (a * ax).sum(-1)
-            pb = (b * ax).sum(-1)
-            out &= (pa.max(-1) >= pb.min(-1)) & (pb.max(-1) >= pa.min(-1))
-    return out
-
-
 def _project_np(xy: np.ndarray, s: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """GEOS ``LineString.project``: (C, 2) vertices, (C,) arc lengths, (n, 2) points -> (n,)."""
     a, d = xy[:-1], np.diff(xy, axis=0)
@@ -139,7 +116,6 @@ class _ScenePrep:
     v0: float
     corridors: list  # 3 x (k, 2) polyline vertices (k >= 2) or (1, 2) for a point
     boxes0: np.ndarray  # (n, 5) t0 boxes of the forecast objects, navsim's map order
-    corners0: np.ndarray  # (n, 4, 2)
     dxy: np.ndarray  # (n, 2) forecast velocity (flipped for agents moving backwards)
     types: np.ndarray  # (n,)
     speed: np.ndarray  # (n,) |v| (0 for static objects)
@@ -155,12 +131,19 @@ def _paths(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         th = h + HALF_PI
         states.append(np.stack([x + np.cos(th) * off, y + np.sin(th) * off, h], -1))
     paths = np.stack(states)
-    progress = np.stack([np.cumsum(np.append(0.0, np.linalg.norm(np.diff(p[:, :2], axis=0).T, axis=0)), dtype=np.float64) for p in paths])
+    progress = np.stack(
+        [
+            np.cumsum(np.append(0.0, np.linalg.norm(np.diff(p[:, :2], axis=0).T, axis=0)), dtype=np.float64)
+            for p in paths
+        ]
+    )
     paths[..., 2] = np.unwrap(paths[..., 2], axis=1)
     return paths, progress
 
 
-def _substring(xy: np.ndarray, s: np.ndarray, length: float, start: float, end: float, path_line: np.ndarray) -> np.ndarray:
+def _substring(
+    xy: np.ndarray, s: np.ndarray, length: float, start: float, end: float, path_line: np.ndarray
+) -> np.ndarray:
     """``PDMPath.substring`` then GEOS's repeated-point removal: (k, 2), k = 1 for a point."""
     start = min(max(start, 0.0), length)
     end = min(max(end, 0.0), length)
@@ -171,7 +154,9 @@ def _substring(xy: np.ndarray, s: np.ndarray, length: float, start: float, end: 
         pts = _geos_interpolate(path_line, s, start)[None]
     else:  # shapely.ops.substring: interpolated ends and the vertices strictly between
         mid = xy[(start < s) & (s < end)]
-        pts = np.concatenate([_geos_interpolate(path_line, s, start)[None], mid, _geos_interpolate(path_line, s, end)[None]])
+        pts = np.concatenate(
+            [_geos_interpolate(path_line, s, start)[None], mid, _geos_interpolate(path_line, s, end)[None]]
+        )
     keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0, axis=1)])
     return pts[keep]
 
@@ -190,7 +175,7 @@ def _forecast(scene: Scene) -> tuple[np.ndarray, ...]:
     """t0 detections as navsim's PDMObjectManager keeps them (section 12.2.5).
 
     Returns:
-        boxes0 (n, 5), corners0 (n, 4, 2), dxy (n, 2), types (n,), speed (n,), collided (n,) bool,
+        boxes0 (n, 5), dxy (n, 2), types (n,), speed (n,), collided (n,) bool,
         in navsim's map order: static objects then vehicles, pedestrians, bicycles, each sorted
         by distance to the ego centre and capped.
     """
@@ -211,13 +196,12 @@ def _forecast(scene: Scene) -> tuple[np.ndarray, ...]:
     vel = scene.agent_velocity[idx].astype(np.float64)
     agent = np.isin(types, AgentType.AGENTS)
     speed = np.where(agent, np.hypot(vel[:, 0], vel[:, 1]), 0.0)
-    forward = np.abs(_normalize(b0[:, 2] - np.arctan2(vel[:, 1], vel[:, 0]))) < HALF_PI
-    track_heading = np.where(forward, b0[:, 2], _normalize(b0[:, 2] + math.pi))
+    forward = np.abs(normalize_angle_np(b0[:, 2] - np.arctan2(vel[:, 1], vel[:, 0]))) < HALF_PI
+    track_heading = np.where(forward, b0[:, 2], normalize_angle_np(b0[:, 2] + math.pi))
     dxy = np.where(agent[:, None], np.stack([np.cos(track_heading) * speed, np.sin(track_heading) * speed], -1), 0.0)
-    corners = _box_corners_np(b0[:, 0], b0[:, 1], b0[:, 2], b0[:, 3] / 2, b0[:, 4] / 2)
-    ego = _box_corners_np(np.array([RAC]), np.array([0.0]), np.array([0.0]), HL, HW)
-    collided = _sat_np(ego, corners) if len(b0) else np.zeros(0, bool)
-    return b0, corners, dxy, types, speed, collided
+    ego = np.array([RAC, 0.0, 0.0, PACIFICA.length, PACIFICA.width])
+    collided = boxes_overlap_np(ego, b0) if len(b0) else np.zeros(0, bool)
+    return b0, dxy, types, speed, collided
 
 
 def _prepare(scene: Scene) -> _ScenePrep:
@@ -231,15 +215,40 @@ def _prepare(scene: Scene) -> _ScenePrep:
     base = FALLBACK_SPEED_LIMIT if math.isnan(limit) else limit  # navsim: fallback only when missing
     targets = np.array(SPEED_FRACTIONS) * base
     horizon = abs(float(targets.max())) * NUM_TRAJECTORY_STEPS * DT
-    corridors = [_substring(paths[p, :, :2], progress[p], float(length[p]), float(s_start[p]), float(s_start[p] + horizon), paths[p, :, :2]) for p in range(NUM_PATHS)]
-    b0, corners, dxy, types, speed, collided = _forecast(scene)
-    return _ScenePrep(paths, progress, length, s_start, targets, float(scene.ego_velocity[0]), corridors, b0, corners, dxy, types, speed, collided)
+    corridors = [
+        _substring(
+            paths[p, :, :2],
+            progress[p],
+            float(length[p]),
+            float(s_start[p]),
+            float(s_start[p] + horizon),
+            paths[p, :, :2],
+        )
+        for p in range(NUM_PATHS)
+    ]
+    b0, dxy, types, speed, collided = _forecast(scene)
+    return _ScenePrep(
+        paths,
+        progress,
+        length,
+        s_start,
+        targets,
+        float(scene.ego_velocity[0]),
+        corridors,
+        b0,
+        dxy,
+        types,
+        speed,
+        collided,
+    )
 
 
 # --------------------------------------------------------------------------------------------
 # Batched geometry (torch)
 # --------------------------------------------------------------------------------------------
-def _pad(arrays: Sequence[np.ndarray], shape_tail: tuple, fill: float = 0.0, dtype=np.float64, edge: bool = False) -> np.ndarray:
+def _pad(
+    arrays: Sequence[np.ndarray], shape_tail: tuple, fill: float = 0.0, dtype=np.float64, edge: bool = False
+) -> np.ndarray:
     n = max([a.shape[0] for a in arrays] + [1])
     out = np.full((len(arrays), n) + shape_tail, fill, dtype)
     for i, a in enumerate(arrays):
@@ -249,7 +258,9 @@ def _pad(arrays: Sequence[np.ndarray], shape_tail: tuple, fill: float = 0.0, dty
     return out
 
 
-def _point_box_distance(px: Tensor, py: Tensor, cx: Tensor, cy: Tensor, c: Tensor, s: Tensor, hl: Tensor, hw: Tensor) -> Tensor:
+def _point_box_distance(
+    px: Tensor, py: Tensor, cx: Tensor, cy: Tensor, c: Tensor, s: Tensor, hl: Tensor, hw: Tensor
+) -> Tensor:
     """Distance from points to closed oriented boxes (0 inside), broadcast."""
     dx, dy = px - cx, py - cy
     u = (dx * c + dy * s).abs() - hl
@@ -265,30 +276,23 @@ def _box_corners(cx: Tensor, cy: Tensor, c: Tensor, s: Tensor, hl, hw) -> tuple[
     return xs, ys
 
 
-def _sat(ax: Tensor, ay: Tensor, a_c: Tensor, a_s: Tensor, bx: Tensor, by: Tensor, b_c: Tensor, b_s: Tensor) -> Tensor:
-    """Closed overlap of rectangles given by corners (..., 4) and their axes (cos, sin)."""
-    out = None
-    for ux, uy in ((a_c, a_s), (-a_s, a_c), (b_c, b_s), (-b_s, b_c)):
-        pa = ax * ux[..., None] + ay * uy[..., None]
-        pb = bx * ux[..., None] + by * uy[..., None]
-        sep = (pa.amax(-1) >= pb.amin(-1)) & (pb.amax(-1) >= pa.amin(-1))
-        out = sep if out is None else out & sep
-    return out
-
-
 def _box_box_distance(e: tuple, o: tuple) -> Tensor:
     """Distance between closed oriented boxes (0 when they overlap), broadcast.
 
-    Each box is (cx, cy, cos, sin, half_length, half_width); for disjoint convex polygons the
-    closest pair always involves a vertex of one of them.
+    Each box is (cx, cy, cos, sin, half_length, half_width, heading); for disjoint convex
+    polygons the closest pair always involves a vertex of one of them.
     """
-    ecx, ecy, ec, es, ehl, ehw = e
-    ocx, ocy, oc, os_, ohl, ohw = o
+    ecx, ecy, ec, es, ehl, ehw, eh = e
+    ocx, ocy, oc, os_, ohl, ohw, oh = o
     exs, eys = _box_corners(ecx, ecy, ec, es, ehl, ehw)
     oxs, oys = _box_corners(ocx, ocy, oc, os_, ohl, ohw)
-    d1 = _point_box_distance(exs, eys, ocx[..., None], ocy[..., None], oc[..., None], os_[..., None], ohl[..., None], ohw[..., None]).amin(-1)
-    d2 = _point_box_distance(oxs, oys, ecx[..., None], ecy[..., None], ec[..., None], es[..., None], ehl[..., None], ehw[..., None]).amin(-1)
-    overlap = _sat(exs, eys, ec, es, oxs, oys, oc, os_)
+    d1 = _point_box_distance(
+        exs, eys, ocx[..., None], ocy[..., None], oc[..., None], os_[..., None], ohl[..., None], ohw[..., None]
+    ).amin(-1)
+    d2 = _point_box_distance(
+        oxs, oys, ecx[..., None], ecy[..., None], ec[..., None], es[..., None], ehl[..., None], ehw[..., None]
+    ).amin(-1)
+    overlap = boxes_overlap(torch.stack([ecx, ecy], -1), eh, ehl, ehw, torch.stack([ocx, ocy], -1), oh, ohl, ohw)
     return torch.where(overlap, torch.zeros_like(d1), torch.minimum(d1, d2))
 
 
@@ -300,7 +304,9 @@ def _point_segment_distance(px: Tensor, py: Tensor, ax: Tensor, ay: Tensor, bx: 
     return torch.hypot(px - ax - t * dx, py - ay - t * dy)
 
 
-def _segment_box(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, cx: Tensor, cy: Tensor, c: Tensor, s: Tensor, hl: Tensor, hw: Tensor) -> Tensor:
+def _segment_box(
+    ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, cx: Tensor, cy: Tensor, c: Tensor, s: Tensor, hl: Tensor, hw: Tensor
+) -> Tensor:
     """Distance from closed segments to closed oriented boxes (0 when they intersect)."""
     mx, my = 0.5 * (ax + bx) - cx, 0.5 * (ay + by) - cy
     hx, hy = 0.5 * (bx - ax), 0.5 * (by - ay)
@@ -356,7 +362,9 @@ def _project(xy: Tensor, progress: Tensor, n: Tensor, pts: Tensor) -> Tensor:
     return s_lo + t.gather(2, j[..., None]).squeeze(-1) * (s_hi - s_lo)
 
 
-def _project_near(xy: Tensor, progress: Tensor, n: Tensor, rows: Tensor, pts: Tensor, bound: Tensor, chunk: int = 16) -> Tensor:
+def _project_near(
+    xy: Tensor, progress: Tensor, n: Tensor, rows: Tensor, pts: Tensor, bound: Tensor, chunk: int = 16
+) -> Tensor:
     """`_project` of points known to lie within `bound` of their polyline, evaluating only the
     segments that can be that close.
 
@@ -423,20 +431,23 @@ def _project_near(xy: Tensor, progress: Tensor, n: Tensor, rows: Tensor, pts: Te
     return s_lo + t * (s_hi - s_lo)
 
 
-def _corridor_hits(corr: Tensor, corr_n: Tensor, rows: Tensor, obj: tuple, radius: float = HW, chunk: int = 8) -> Tensor:
+def _corridor_hits(
+    corr: Tensor, corr_n: Tensor, rows: Tensor, obj: tuple, radius: float = HW, chunk: int = 8
+) -> Tensor:
     """Which object boxes intersect their row's driving corridor (buffered polyline, round
     joins, square caps; a single point is buffered to an axis-aligned square, as GEOS does).
 
     Args:
         corr: (R, K, 2) corridor polyline vertices (padded by repeating the last), corr_n: (R,)
             vertex counts (1: a point).
-        rows: (E,) corridor row of each query; obj: its box (cx, cy, cos, sin, hl, hw), each (E,).
+        rows: (E,) corridor row of each query; obj: its box (cx, cy, cos, sin, hl, hw, heading),
+            each (E,).
         chunk: segments per bounding box of the coarse test.
 
     Returns:
         (E,) bool.
     """
-    cx, cy, c, s, hl, hw = obj
+    cx, cy, c, s, hl, hw, _ = obj
     R, K, _ = corr.shape
     E = rows.numel()
     dev = corr.device
@@ -455,7 +466,8 @@ def _corridor_hits(corr: Tensor, corr_n: Tensor, rows: Tensor, obj: tuple, radiu
         return out
     r_e = rows[e]
     o = tuple(v[e] for v in obj)
-    ocx, ocy, oc, os_, ohl, ohw = o
+    ocx, ocy, oc, os_, ohl, ohw, oh = o
+    ocxy = torch.stack([ocx, ocy], -1)
     orad = rad[e]
     n_e = corr_n[r_e]
     inside = torch.zeros(e.numel(), dtype=torch.bool, device=dev)
@@ -486,20 +498,17 @@ def _corridor_hits(corr: Tensor, corr_n: Tensor, rows: Tensor, obj: tuple, radiu
             inside = count > 0
         # square caps: rectangles of depth `radius` beyond both ends, along the end segments
         last = (n_e - 1).clamp(min=1)
-        oxs, oys = _box_corners(ocx, ocy, oc, os_, ohl, ohw)
         for p0, p1 in ((corr[r_e, 0], corr[r_e, 1]), (corr[r_e, last], corr[r_e, last - 1])):
             u = p0 - p1  # outwards
             un = torch.hypot(u[:, 0], u[:, 1])
             un = torch.where(un > 0, un, torch.ones_like(un))
-            uc, us = u[:, 0] / un, u[:, 1] / un
-            exs, eys = _box_corners(p0[:, 0] + 0.5 * radius * uc, p0[:, 1] + 0.5 * radius * us, uc, us, 0.5 * radius, radius)
-            inside = inside | (_sat(exs, eys, uc, us, oxs, oys, oc, os_) & (n_e > 1))
+            cap = p0 + (0.5 * radius / un)[:, None] * u
+            hit = boxes_overlap(cap, torch.atan2(u[:, 1], u[:, 0]), 0.5 * radius, radius, ocxy, oh, ohl, ohw)
+            inside = inside | (hit & (n_e > 1))
     point = n_e == 1
     if bool(point.any()):
-        one, zero = torch.ones_like(ocx), torch.zeros_like(ocx)
-        exs, eys = _box_corners(corr[r_e, 0, 0], corr[r_e, 0, 1], one, zero, radius, radius)
-        oxs, oys = _box_corners(ocx, ocy, oc, os_, ohl, ohw)
-        inside = inside | (point & _sat(exs, eys, one, zero, oxs, oys, oc, os_))
+        square = boxes_overlap(corr[r_e, 0], torch.zeros_like(ocx), radius, radius, ocxy, oh, ohl, ohw)
+        inside = inside | (point & square)
     out[e] = inside
     return out
 
@@ -537,8 +546,14 @@ class _Batch:
         B = len(preps)
         t = torch.from_numpy
         self.B = B
-        self.paths = t(_pad([p.paths.transpose(1, 0, 2) for p in preps], (NUM_PATHS, 3), edge=True)).permute(0, 2, 1, 3).contiguous()  # (B, 3, C, 3)
-        self.progress = t(_pad([p.progress.T for p in preps], (NUM_PATHS,), edge=True)).permute(0, 2, 1).contiguous()  # (B, 3, C)
+        self.paths = (
+            t(_pad([p.paths.transpose(1, 0, 2) for p in preps], (NUM_PATHS, 3), edge=True))
+            .permute(0, 2, 1, 3)
+            .contiguous()
+        )  # (B, 3, C, 3)
+        self.progress = (
+            t(_pad([p.progress.T for p in preps], (NUM_PATHS,), edge=True)).permute(0, 2, 1).contiguous()
+        )  # (B, 3, C)
         self.n = torch.tensor([p.paths.shape[1] for p in preps], dtype=torch.long)
         self.length = t(np.stack([p.length for p in preps]))  # (B, 3)
         self.s_start = t(np.stack([p.s_start for p in preps]))  # (B, 3)
@@ -547,7 +562,6 @@ class _Batch:
         # forecast objects (B, N)
         self.N = max([len(p.types) for p in preps] + [0])
         self.boxes0 = t(_pad([p.boxes0 for p in preps], (5,)))
-        self.corners0 = t(_pad([p.corners0 for p in preps], (4, 2)))
         self.dxy = t(_pad([p.dxy for p in preps], (2,)))
         self.types = t(_pad([p.types for p in preps], (), fill=-1, dtype=np.int64))
         self.speed = t(_pad([p.speed for p in preps], ()))
@@ -558,7 +572,8 @@ class _Batch:
         self.corr_n = torch.tensor([len(c) for c in corr], dtype=torch.long)
 
     def maps(self) -> tuple[Tensor, ...]:
-        """Forecast boxes on the 26 maps: centre x, y, cos, sin, half length, half width, each (B, 26, N)."""
+        """Forecast boxes on the 26 maps: centre x, y, cos, sin, half length, half width, heading,
+        each (B, 26, N)."""
         dt = torch.arange(NUM_MAPS, dtype=torch.float64) * FORECAST_HOLD
         dt = dt.double() * DT  # float(sample) * 0.1
         cx = self.boxes0[None, :, :, 0] + dt[:, None, None] * self.dxy[None, :, :, 0]
@@ -567,8 +582,13 @@ class _Batch:
         c, s = torch.cos(h), torch.sin(h)
         shape = (self.B, NUM_MAPS, self.N)
         return (
-            cx.permute(1, 0, 2), cy.permute(1, 0, 2), c[:, None].expand(shape), s[:, None].expand(shape),
-            (self.boxes0[..., 3] / 2)[:, None].expand(shape), (self.boxes0[..., 4] / 2)[:, None].expand(shape),
+            cx.permute(1, 0, 2),
+            cy.permute(1, 0, 2),
+            c[:, None].expand(shape),
+            s[:, None].expand(shape),
+            (self.boxes0[..., 3] / 2)[:, None].expand(shape),
+            (self.boxes0[..., 4] / 2)[:, None].expand(shape),
+            h[:, None].expand(shape),
         )
 
 
@@ -661,10 +681,13 @@ def _leads(
         eh = pose[..., 2]
         ec, es = torch.cos(eh), torch.sin(eh)
         ecx, ecy = pose[..., 0] + RAC * ec, pose[..., 1] + RAC * es
-        cx, cy, oc, os_, ohl, ohw = (v[:, m][:, None, None, :] for v in maps)  # (B, 1, 1, N)
+        cx, cy, oc, os_, ohl, ohw, oh = (v[:, m][:, None, None, :] for v in maps)  # (B, 1, 1, N)
         hl_e = torch.full_like(ecx, HL)[..., None]
         hw_e = torch.full_like(ecx, HW)[..., None]
-        d = _box_box_distance((ecx[..., None], ecy[..., None], ec[..., None], es[..., None], hl_e, hw_e), (cx, cy, oc, os_, ohl, ohw))
+        d = _box_box_distance(
+            (ecx[..., None], ecy[..., None], ec[..., None], es[..., None], hl_e, hw_e, eh[..., None]),
+            (cx, cy, oc, os_, ohl, ohw, oh),
+        )
         d = torch.where(ahead, d, torch.full_like(d, float("inf")))
         k = d.argmin(-1)  # first object on ties
         dmin = d.gather(-1, k[..., None]).squeeze(-1)
@@ -682,14 +705,18 @@ def _leads(
         order = torch.arange(L).expand(B, P, L)
         last = torch.cummax(torch.where(any_ahead, order, torch.full_like(order, -1)), -1).values
         v_lead = torch.where(last >= 0, v_own.gather(-1, last.clamp(min=0)), torch.zeros_like(v_own))
-        l_r = torch.where(torch.cummax(free.long(), -1).values > 0, torch.full_like(s_prev, HL), torch.zeros_like(s_prev))
+        l_r = torch.where(
+            torch.cummax(free.long(), -1).values > 0, torch.full_like(s_prev, HL), torch.zeros_like(s_prev)
+        )
     else:
         v_lead = torch.where(any_ahead, v_own, torch.zeros_like(v_own))
         l_r = torch.where(free, torch.full_like(s_prev, HL), torch.zeros_like(s_prev))
     return x_lead, v_lead, l_r
 
 
-def _idm_step(s: Tensor, v: Tensor, target: Tensor, x_lead: Tensor, v_lead: Tensor, l_r: Tensor) -> tuple[Tensor, Tensor]:
+def _idm_step(
+    s: Tensor, v: Tensor, target: Tensor, x_lead: Tensor, v_lead: Tensor, l_r: Tensor
+) -> tuple[Tensor, Tensor]:
     """``BatchIDMPolicy.propagate``: one Euler step of the IDM (navsim's operation order)."""
     s_star = IDM_MIN_GAP + v * IDM_HEADWAY + (v * (v - v_lead)) / (2 * math.sqrt(IDM_ACCEL_MAX * IDM_DECEL_MAX))
     s_alpha = torch.clamp(x_lead - s - l_r, min=IDM_MIN_GAP)
@@ -730,12 +757,18 @@ def _forecast_batch(batch: SceneBatch, bt: _Batch) -> SceneBatch:
     boxes = bt.boxes0[:, None].repeat(1, NUM_AGENT_STEPS, 1, 1)  # (B, 51, N, 5)
     boxes[..., 0] = boxes[..., 0] + dt[None, :, None] * bt.dxy[:, None, :, 0]
     boxes[..., 1] = boxes[..., 1] + dt[None, :, None] * bt.dxy[:, None, :, 1]
-    valid = (bt.mask & ~bt.collided)[:, None].expand(B, NUM_AGENT_STEPS, N).clone()  # the collided set is ignored throughout
+    valid = (
+        (bt.mask & ~bt.collided)[:, None].expand(B, NUM_AGENT_STEPS, N).clone()
+    )  # the collided set is ignored throughout
     vel = torch.zeros(B, N, 2, dtype=torch.float64)
     vel[..., 0] = bt.speed
     return batch.replace(
-        agent_boxes=boxes, agent_valid=valid, agent_types=bt.types.clone(), agent_velocity=vel,
-        agent_ids=torch.zeros(B, N, dtype=torch.long), agent_mask=bt.mask.clone(),
+        agent_boxes=boxes,
+        agent_valid=valid,
+        agent_types=bt.types.clone(),
+        agent_velocity=vel,
+        agent_ids=torch.zeros(B, N, dtype=torch.long),
+        agent_mask=bt.mask.clone(),
     )
 
 
@@ -753,7 +786,7 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
         raise ValueError("pdm_closed: no scenes")
     preps = [_prepare(s) for s in scenes]
     bt = _Batch(preps)
-    B, N = bt.B, bt.N
+    B = bt.B
     maps = bt.maps()
     hits, obj_prog, lead_bt = _lead_candidates(bt, maps)
     lead_maps = tuple(v.gather(2, lead_bt.sel[:, None, :].expand(B, NUM_MAPS, -1)) for v in maps)
@@ -763,15 +796,31 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
     s = bt.s_start[..., None].expand(B, NUM_PATHS, NUM_SPEEDS).clone()
     v = bt.v0[:, None, None].expand(B, NUM_PATHS, NUM_SPEEDS).clone()
     zeros = torch.zeros_like(s)
-    hs, hv, lead = _unroll(lead_bt, hits, obj_prog, lead_maps, path_idx, target, s, v, (zeros, zeros, zeros), range(1, NUM_PROPOSAL_STEPS + 1), share=True)
+    hs, hv, lead = _unroll(
+        lead_bt,
+        hits,
+        obj_prog,
+        lead_maps,
+        path_idx,
+        target,
+        s,
+        v,
+        (zeros, zeros, zeros),
+        range(1, NUM_PROPOSAL_STEPS + 1),
+        share=True,
+    )
     prog = torch.cat([s[..., None], hs], -1)  # (B, 3, 5, 41)
     speed = torch.cat([v[..., None], hv], -1)
     poses = _path_poses(bt, path_idx, prog).reshape(B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)
     # simulate and score the 15 proposals on the forecast (EP normalised over the 15)
     batch = collate_scenes(scenes)
     fb = _forecast_batch(batch, bt)
-    s0 = initial_states(batch.ego_velocity.double(), batch.ego_acceleration.double()).repeat_interleave(NUM_PROPOSALS, 0)
-    states = simulate(s0, poses.reshape(B * NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)).reshape(B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, -1)
+    s0 = initial_states(batch.ego_velocity.double(), batch.ego_acceleration.double()).repeat_interleave(
+        NUM_PROPOSALS, 0
+    )
+    states = simulate(s0, poses.reshape(B * NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)).reshape(
+        B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, -1
+    )
     m = score_states(fb, states)
     mult = m["nc"] * m["dac"]
     best = (m["progress_m"] * mult).amax(1, keepdim=True)
@@ -784,20 +833,39 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
     pick = lambda x: x[ar, cp, cl][:, None, None]  # noqa: E731
     lead_c = tuple(pick(x) for x in lead)
     es, ev, _ = _unroll(
-        lead_bt, hits, obj_prog, lead_maps, cp[:, None], pick(target), pick(hs[..., -1]), pick(hv[..., -1]), lead_c,
-        range(NUM_PROPOSAL_STEPS + 1, NUM_TRAJECTORY_STEPS + 1), share=False,
+        lead_bt,
+        hits,
+        obj_prog,
+        lead_maps,
+        cp[:, None],
+        pick(target),
+        pick(hs[..., -1]),
+        pick(hv[..., -1]),
+        lead_c,
+        range(NUM_PROPOSAL_STEPS + 1, NUM_TRAJECTORY_STEPS + 1),
+        share=False,
     )
     prog_c = torch.cat([prog[ar, cp, cl][:, None, None], es], -1)  # (B, 1, 1, 51)
     traj = _path_poses(bt, cp[:, None], prog_c).reshape(B, NUM_TRAJECTORY_STEPS + 1, 3)
-    prog_all = torch.cat([prog, prog[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1).reshape(B, NUM_PROPOSALS, -1)
-    speed_all = torch.cat([speed, speed[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1).reshape(B, NUM_PROPOSALS, -1).clone()
+    prog_all = torch.cat(
+        [prog, prog[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1
+    ).reshape(B, NUM_PROPOSALS, -1)
+    speed_all = (
+        torch.cat([speed, speed[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1)
+        .reshape(B, NUM_PROPOSALS, -1)
+        .clone()
+    )
     prog_all = prog_all.clone()
     prog_all[ar, choice] = prog_c.reshape(B, -1)
     speed_all[ar, choice] = torch.cat([speed[ar, cp, cl][:, None, None], ev], -1).reshape(B, -1)
-    return PDMClosedOutput(trajectory=traj.to(dtype), proposals=poses, choice=choice, scores=pdms, progress=prog_all, speed=speed_all)
+    return PDMClosedOutput(
+        trajectory=traj.to(dtype), proposals=poses, choice=choice, scores=pdms, progress=prog_all, speed=speed_all
+    )
 
 
-def pdm_closed_trajectory(scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 64) -> Tensor:
+def pdm_closed_trajectory(
+    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 64
+) -> Tensor:
     """PDM-Closed reference poses.
 
     Args:
@@ -815,7 +883,11 @@ def pdm_closed_trajectory(scenes: Scene | Sequence[Scene] | SceneBatch, dtype: t
         scene_list = batch_to_scenes(scenes)
     else:
         scene_list = list(scenes)
-    out = torch.cat([pdm_closed(scene_list[i : i + chunk], dtype).trajectory for i in range(0, len(scene_list), chunk)]) if scene_list else torch.zeros(0, NUM_TRAJECTORY_STEPS + 1, 3, dtype=dtype)
+    out = (
+        torch.cat([pdm_closed(scene_list[i : i + chunk], dtype).trajectory for i in range(0, len(scene_list), chunk)])
+        if scene_list
+        else torch.zeros(0, NUM_TRAJECTORY_STEPS + 1, 3, dtype=dtype)
+    )
     return out[0] if single else out
 
 

@@ -4,6 +4,7 @@ Every answer with the grid must equal the answer without it and the dense refere
 (`points_in_polygons_dense`), including points exactly on edges, on vertices, on cell borders
 and on the grid's own lines, for random simple (also non-convex) rings.
 """
+
 import numpy as np
 import pytest
 import torch
@@ -74,7 +75,11 @@ ring_st = st.lists(st.tuples(st.integers(-6, 6), st.integers(-6, 6)), min_size=3
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-@given(rings=st.lists(ring_st, min_size=1, max_size=4), seed=st.integers(0, 2**31 - 1), cell=st.sampled_from([0.5, 1.0, 0.7]))
+@given(
+    rings=st.lists(ring_st, min_size=1, max_size=4),
+    seed=st.integers(0, 2**31 - 1),
+    cell=st.sampled_from([0.5, 1.0, 0.7]),
+)
 def test_grid_equals_exact_test_on_integer_rings(rings, seed, cell):
     # integer vertices put edges exactly on cell borders and make many points lie exactly on edges
     rings = [np.array(r, np.float64) for r in rings]

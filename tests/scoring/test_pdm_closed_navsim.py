@@ -17,6 +17,7 @@ and the speed-limit fallback (15 m/s only for a missing limit). The chosen propo
 the scorer (tested on its own by the conformance suite); everything the IDM unroll produces
 is compared with the transcription, for all 15 proposals and the chosen one's extension.
 """
+
 import math
 
 import numpy as np
@@ -35,8 +36,14 @@ FRACTIONS = (0.2, 0.4, 0.6, 0.8, 1.0)
 
 def _box(x, y, h, hl, hw):
     c, s = math.cos(h), math.sin(h)
-    return Polygon([(x + c * hl - s * hw, y + s * hl + c * hw), (x - c * hl - s * hw, y - s * hl + c * hw),
-                    (x - c * hl + s * hw, y - s * hl - c * hw), (x + c * hl + s * hw, y + s * hl - c * hw)])
+    return Polygon(
+        [
+            (x + c * hl - s * hw, y + s * hl + c * hw),
+            (x - c * hl - s * hw, y - s * hl + c * hw),
+            (x - c * hl + s * hw, y - s * hl - c * hw),
+            (x + c * hl + s * hw, y + s * hl - c * hw),
+        ]
+    )
 
 
 class _Path:
@@ -59,7 +66,11 @@ class _Path:
         for s in s_prev:
             if not share:
                 buf = [0.0, 0.0, 0.0]
-            ahead = [o for o in self.objects if o[1][i // 2].intersects(self.corridor) and self.line.project(o[1][i // 2].centroid) > s]
+            ahead = [
+                o
+                for o in self.objects
+                if o[1][i // 2].intersects(self.corridor) and self.line.project(o[1][i // 2].centroid) > s
+            ]
             if ahead:
                 q = self.line.interpolate(min(max(s, 1e-5), self.line.length))
                 ego = _box(q.x + RAC, q.y, 0.0, HL, HW)
@@ -101,7 +112,10 @@ def navsim_idm(scene, choice=None):
         speed = math.hypot(vx, vy) if agent else 0.0
         rel = math.atan2(math.sin(h - math.atan2(vy, vx)), math.cos(h - math.atan2(vy, vx)))
         th = h if abs(rel) < math.pi / 2 else h + math.pi  # the forecast moves along the (flipped) box heading
-        polys = [_box(x + 0.2 * m * speed * math.cos(th), y + 0.2 * m * speed * math.sin(th), h, ln / 2, wd / 2) for m in range(26)]
+        polys = [
+            _box(x + 0.2 * m * speed * math.cos(th), y + 0.2 * m * speed * math.sin(th), h, ln / 2, wd / 2)
+            for m in range(26)
+        ]
         if not polys[0].intersects(ego0):  # objects overlapping the ego at t0 are ignored
             objects.append((agent, polys, speed, h))
     progress = np.zeros((15, 51))
@@ -204,8 +218,16 @@ def test_batched_equals_one_at_a_time():
     scenes = [
         straight_road_scene(token="a", speed=10.0, agents=[AgentSpec(x=35.0, y=0.0, speed=-3.0)], with_reference=False),
         straight_road_scene(token="b", speed=6.0, with_reference=False),
-        straight_road_scene(token="c", speed=12.0, agents=[AgentSpec(x=88.0, y=-12.5, heading=math.pi - 0.25, speed=10.0),
-                                                          AgentSpec(x=20.0, y=3.5, speed=4.0), AgentSpec(x=60.0, y=0.3, type=3, length=0.5, width=0.5)], with_reference=False),
+        straight_road_scene(
+            token="c",
+            speed=12.0,
+            agents=[
+                AgentSpec(x=88.0, y=-12.5, heading=math.pi - 0.25, speed=10.0),
+                AgentSpec(x=20.0, y=3.5, speed=4.0),
+                AgentSpec(x=60.0, y=0.3, type=3, length=0.5, width=0.5),
+            ],
+            with_reference=False,
+        ),
     ]
     scenes[1].centerline = scenes[1].centerline[::2].copy()  # a different vertex count
     together = pdm_closed(scenes)
@@ -216,7 +238,9 @@ def test_batched_equals_one_at_a_time():
         torch.testing.assert_close(alone.progress[0], together.progress[i], rtol=0, atol=1e-9)
     # the public entry points agree with the batched implementation
     torch.testing.assert_close(pdm_closed_trajectory(scenes[2]), together.trajectory[2], rtol=0, atol=1e-9)
-    torch.testing.assert_close(pdm_closed_trajectory(collate_scenes(scenes), chunk=2), together.trajectory, rtol=0, atol=1e-9)
+    torch.testing.assert_close(
+        pdm_closed_trajectory(collate_scenes(scenes), chunk=2), together.trajectory, rtol=0, atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("limit", [float("nan"), 0.0, 9.0])

@@ -3,6 +3,7 @@
 Data: `tests/data/pdm-closed-navsim` (see its README): references and scores computed by
 navsim's unmodified planner and scorer on these scene files.
 """
+
 import csv
 from pathlib import Path
 
