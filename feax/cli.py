@@ -36,6 +36,8 @@ COMMANDS = {
     "bench": "bench",
     "cache-features": "cache_features",
 }
+# commands that resolve registered components (and so import them and the plugins first)
+REGISTRY_COMMANDS = (*LIGHTNING_COMMANDS, "plugins")
 # `feax validate PATH...` checks scene files; `feax validate --config ...` is Lightning's
 SCENE_VALIDATE_MODULE = "validate_scenes"
 
@@ -111,6 +113,18 @@ def _is_scene_validate(argv: list[str]) -> bool:
     return len(argv) >= 2 and argv[0] == "validate" and not argv[1].startswith("-")
 
 
+def _validate_help() -> int:
+    mod = importlib.import_module(f"feax.commands.{SCENE_VALIDATE_MODULE}")
+    parser = argparse.ArgumentParser(prog="feax validate", description=f"feax validate PATH...: {mod.HELP}")
+    mod.add_arguments(parser)
+    parser.print_help()
+    print(
+        "\nfeax validate --config CONFIG [...]: Lightning's validation loop of a model "
+        "(its options: feax validate --config CONFIG --help)"
+    )
+    return 0
+
+
 def run_lightning(argv: Sequence[str]) -> object:
     from feax.lightning_cli import FeaxCLI  # startup
 
@@ -138,12 +152,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         if argv[0] in ("--version", "-V"):
             print(f"feax {__version__}")
             return 0
-        import feax.components  # noqa: F401  startup: built-ins register first, so a duplicate name is blamed on the plugin
-        from feax.registry import load_plugins  # startup
-
-        load_plugins(plugin_paths)
         cmd = argv[0]
-        if _is_scene_validate(argv):
+        if cmd == "validate" and argv[1:] in (["--help"], ["-h"]):
+            return _validate_help()  # both meanings, without starting Lightning
+        scene_validate = _is_scene_validate(argv)
+        if (cmd in REGISTRY_COMMANDS and not scene_validate) or plugin_paths:
+            # only these resolve components by name: the other commands skip the ~2-7 CPU-s of
+            # importing every component (torch, torchmetrics, ...) before their own work
+            import feax.components  # noqa: F401  startup: built-ins register first, so a duplicate name is blamed on the plugin
+            from feax.registry import load_plugins  # startup
+
+            load_plugins(plugin_paths)
+        if scene_validate:
             return _run_plain(SCENE_VALIDATE_MODULE, "validate", argv[1:])
         if cmd in LIGHTNING_COMMANDS:
             run_lightning(argv)

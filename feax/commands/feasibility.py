@@ -12,8 +12,6 @@ import argparse
 import csv
 from pathlib import Path
 
-from feax.io import atomic_open
-
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
 COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m")
 
@@ -80,6 +78,8 @@ def feasibility_rows(scenes, trajectories, batch_size: int = 32) -> list[tuple]:
 
 def write_csv(path: Path, rows: list[tuple]) -> None:
     """Atomic CSV write (temporary file, then rename)."""
+    from feax.io import atomic_open  # startup: feax.io imports torch
+
     with atomic_open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)

@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from feax.data.scene import Scene
@@ -117,6 +116,8 @@ class RasterConfig:
 # drawing helpers (cv2 on uint8 / float32 images, fixed-point vertices)
 # --------------------------------------------------------------------------------------------
 def _lines(image: np.ndarray, polylines: Sequence[np.ndarray], window: RasterWindow, closed: bool) -> None:
+    import cv2  # startup: OpenCV takes ~0.3 s to import; only the raster / SDF paths use it
+
     pts = [_fixed(window, p) for p in polylines if len(p) >= 2]
     if pts:
         cv2.polylines(image, pts, closed, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
@@ -157,6 +158,8 @@ def bev_raster(scene: Scene, config: RasterConfig | None = None) -> np.ndarray:
     Returns:
         (C, H, W) float32.
     """
+    import cv2  # startup: OpenCV takes ~0.3 s to import; only the raster / SDF paths use it
+
     config = RasterConfig() if config is None else config
     window = config.window
     C, H, W = config.shape

@@ -18,7 +18,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -108,6 +107,7 @@ def signed_distance(
     Returns:
         (H, W) float32 signed distance, metres.
     """
+    import cv2  # startup: OpenCV takes ~0.3 s to import; only the raster / SDF paths use it
 
     mask = np.asarray(mask)
     if mask.ndim != 2:
@@ -225,6 +225,8 @@ def _fixed(window: RasterWindow, xy: np.ndarray) -> np.ndarray:
 
 
 def fill_polygons(image: np.ndarray, polygons: Sequence[np.ndarray], window: RasterWindow, value: float = 1.0) -> None:
+    import cv2  # startup: OpenCV takes ~0.3 s to import; only the raster / SDF paths use it
+
     # one call per polygon: a multi-contour fillPoly uses the even-odd rule and would cut
     # holes where polygons overlap (adjacent roadblocks, intersections)
     for poly in polygons:

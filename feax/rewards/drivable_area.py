@@ -12,7 +12,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from feax.metrics.violations import drivable_corners_inside
+from feax.metrics.functional import drivable_corners_inside
 from feax.rewards.base import REWARDS, Reward
 from feax.types import SceneBatch
 

@@ -1,11 +1,10 @@
 """PDM-Closed and scores without stored references, against navsim v1.1's own PDM-Closed.
 
-Data: `tests/data/pdm-closed-navsim` (see its README): references and scores computed by
+Data: `tests/fixtures/pdm-closed-navsim` (see its README): references and scores computed by
 navsim's unmodified planner and scorer on these scene files.
 """
 
 import csv
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -13,10 +12,10 @@ import torch
 from feax.data.scene import collate_scenes, read_scenes
 from feax.scoring import PDMScorer
 from feax.scoring.pdm_closed import pdm_closed
+from tests.helpers import CONFORMANCE as CONF
+from tests.helpers import FIXTURES
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-NAV = DATA / "pdm-closed-navsim"
-CONF = DATA / "pdms-conformance"
+NAV = FIXTURES / "pdm-closed-navsim"
 
 
 def _conformance_scenes():
