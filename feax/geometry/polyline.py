@@ -41,13 +41,18 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     """
     a, b = polyline[:, :-1], polyline[:, 1:]  # (B, L-1, 2)
     seg = b - a
-    seg_len2 = (seg * seg).sum(-1)  # (B, L-1)
+    # the (B, M, L-1) work in x / y components: the same operations as on stacked pairs, without
+    # the size-2 reductions, which cost more than the arithmetic
+    ax, ay, sx, sy = a[..., 0], a[..., 1], seg[..., 0], seg[..., 1]
+    seg_len2 = sx * sx + sy * sy  # (B, L-1)
     seg_len = seg_len2.clamp_min(0).sqrt()
-    rel = points[:, :, None, :] - a[:, None]  # (B, M, L-1, 2)
-    t = (rel * seg[:, None]).sum(-1) / seg_len2.clamp_min(1e-18)[:, None]
+    px, py = points[..., 0, None], points[..., 1, None]  # (B, M, 1)
+    ax_, ay_, sx_, sy_ = ax[:, None], ay[:, None], sx[:, None], sy[:, None]
+    t = ((px - ax_) * sx_ + (py - ay_) * sy_) / seg_len2.clamp_min(1e-18)[:, None]
     t = torch.where(seg_len2[:, None] > 0, t.clamp(0, 1), torch.zeros_like(t))
-    closest = a[:, None] + t[..., None] * seg[:, None]
-    d2 = ((points[:, :, None, :] - closest) ** 2).sum(-1)  # (B, M, L-1)
+    dx = px - (ax_ + t * sx_)
+    dy = py - (ay_ + t * sy_)
+    d2 = dx * dx + dy * dy  # (B, M, L-1)
     if mask is not None:
         valid = mask[:, :-1] & mask[:, 1:]
         d2 = torch.where(valid[:, None], d2, torch.full_like(d2, float("inf")))

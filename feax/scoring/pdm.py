@@ -160,8 +160,8 @@ class PDMScorer:
             idx = torch.nonzero(missing).flatten()
             sub = batch.select(idx)
             # looked up at call time, so a patched planner (tests count its calls) is the one used
-            computed = pdm_closed.pdm_closed_trajectory(sub).to(ref.dtype).to(ref.device)
-            ref = ref.clone()
+            computed = pdm_closed.pdm_closed_trajectory(sub).to(ref.device)
+            ref = ref.to(computed.dtype).clone()  # float64: computed references keep their precision
             ref[idx] = computed
         return ref
 

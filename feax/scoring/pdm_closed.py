@@ -52,6 +52,7 @@ from torch import Tensor
 
 from feax.data.batch import collate_scenes, uncollate
 from feax.data.scene import Scene
+from feax.geometry.polygons import compact_mask
 from feax.geometry.se2 import boxes_overlap, boxes_overlap_np, normalize_angle_np
 from feax.scoring.simulator import initial_states, simulate
 from feax.scoring.subscores import aggregate, normalise_progress, score_states
@@ -612,8 +613,6 @@ def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadOb
         hits (B, 3, 26, Nh) bool (collided objects removed), progress (B, 3, 26, Nh) of the
         hit centroids (0 elsewhere), and the Nh compacted objects.
     """
-    from feax.geometry.polygons import compact_mask
-
     B, N = bt.B, bt.N
     if N == 0:
         sel = torch.zeros(B, 0, dtype=torch.long)

@@ -33,9 +33,10 @@ def test_rows_and_baselines(tmp_path, capsys):
     out = tmp_path / "s.csv"
     assert _run(d, props, out, "--expert", "--pdm-closed") == 0
     rows = list(csv.DictReader(open(out)))
-    assert [(r["token"], r["proposal"]) for r in rows] == [
-        (t, p) for t in "ab" for p in ("0", "1", "expert", "pdm_closed")
+    assert [(r["token"], r["proposal"], r["name"]) for r in rows] == [
+        (t, p, n) for t in "ab" for p, n in (("0", ""), ("1", ""), ("-1", "expert"), ("-2", "pdm_closed"))
     ]
+    assert {r["reference"] for r in rows} == {"stored"}
     first = rows[0]
     assert float(first["pdms"]) == pytest.approx(1.0, abs=1e-6) and float(first["progress_m"]) == pytest.approx(
         40.0, abs=1e-4

@@ -59,7 +59,23 @@ def test_feax_score_cli_reproduces_navsim_v11(tmp_path):
     )
     assert rc == 0
     rows = list(csv.DictReader(open(out)))
-    assert list(rows[0]) == ["token", "proposal", "nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms", "progress_m"]
+    assert list(rows[0]) == [
+        "token",
+        "proposal",
+        "name",
+        "reference",
+        "nc",
+        "dac",
+        "ddc",
+        "ttc",
+        "ep",
+        "comfort",
+        "pdms",
+        "progress_m",
+    ]
+    with np.load(DATA / "proposals.npz") as z:  # the file's names: the CSV joins on them
+        names = {(str(t), str(k)): str(n) for t, row in zip(z["tokens"], z["names"]) for k, n in enumerate(row)}
+    assert all(r["name"] == names[(r["token"], r["proposal"])] and r["reference"] == "stored" for r in rows)
     _check({(r["token"], r["proposal"]): r for r in rows}, _expected())
 
 
