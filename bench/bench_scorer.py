@@ -14,14 +14,25 @@ process-CPU throughput; on a shared machine the CPU figure is the reliable per-c
 its figure (about 44 proposals/s per core on dense scenes, from the issue) is quoted only to
 put the absolute numbers in context.
 
-    python bench/bench_scorer.py [--quick] [--tiny] [--threads 1] [--batches 1,8,32,128,512]
+The whole-process figure (`--process-scenes N`, default 1000) writes N dense scenes and an
+8-proposal file to a temporary folder with feax's writers and runs `feax score` on them in a
+child process with its default options, counting the child's CPU seconds from start-up to exit
+(imports, reading, scoring, writing): what a user gets, as against the scorer's core above.
+
+    python bench/bench_scorer.py [--quick] [--tiny] [--threads 1] [--batches 1,8,32,128,512] [--process-scenes 1000]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import resource
+import subprocess
 import sys
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -266,6 +277,34 @@ def breakdown(scenes, B: int, dtype: str, repeat: int, name: str = "dense") -> N
         print(f"  {name:<42} {c:7.3f}  {100 * c / total:5.1f} %")
 
 
+def whole_process(n: int, extra: list[str]) -> None:
+    """`feax score` on n dense scenes x K proposals in a child process: CPU seconds, start to exit."""
+    from feax.data.scene import write_shard
+
+    scenes = [dense_scene(np.random.default_rng(i), f"dense{i:05d}") for i in range(n)]
+    traj = proposals_for(scenes, np.random.default_rng(0)).numpy().astype(np.float32)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        (root / "scenes").mkdir()
+        for k in range(0, n, 250):
+            write_shard(root / "scenes" / f"shard-{k // 250:05d}.npz", scenes[k : k + 250])
+        np.savez(root / "props.npz", tokens=np.array([s.token for s in scenes]), trajectories=traj)
+        cmd = [sys.executable, "-m", "feax.cli", "score", "--scenes", str(root / "scenes")]
+        cmd += ["--proposals", str(root / "props.npz"), "--out", str(root / "s.csv"), *extra]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ))
+        wall = time.perf_counter() - wall
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    props = n * K
+    print(
+        f"\n== whole process: feax score {' '.join(extra) or '(default options)'} on {n} dense scenes x {K} proposals: "
+        f"{cpu:.1f} CPU s, {wall:.1f} s wall -> {props / cpu:.0f} proposals per CPU-second "
+        f"({props / cpu / NAVSIM_PER_CORE:.1f}x NAVSIM per core), {props / wall:.0f} per wall-second"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 gives clean per-core figures)")
@@ -277,12 +316,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--tiny", action="store_true", help="one scene per family, B = 1, no warm-up: a smoke run, not a measurement"
     )
+    ap.add_argument(
+        "--process-scenes", type=int, default=1000, help="dense scenes for the whole-process `feax score` run (0: skip)"
+    )
     args = ap.parse_args(argv)
     global WARMUP
     batches = [1, 8, 32] if args.quick else [int(b) for b in args.batches.split(",")]
     n_dense, n_syn, WARMUP = 16, 32, 1
     if args.tiny:
         batches, args.repeat, n_dense, n_syn, WARMUP = [1], 1, 1, 1, 0
+        args.process_scenes = min(args.process_scenes, 4)
     rng = np.random.default_rng(0)
     dense = [dense_scene(np.random.default_rng(i), f"dense{i}") for i in range(n_dense)]
     print(
@@ -299,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     breakdown(dense, max(batches), "float64", args.repeat)
     if syn is not None:
         breakdown(syn, max(batches), "float64", args.repeat, "synthetic")
+    if args.process_scenes > 0:
+        whole_process(args.process_scenes, [])
     return 0
 
 
