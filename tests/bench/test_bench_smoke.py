@@ -57,6 +57,10 @@ def test_bench_scorer_sets_the_threads_it_is_asked_for(run_bench):
     families = re.findall(r"== (\w+) scenes, (float\d+), (\d+) thread\(s\)", out)
     assert families == [("dense", "float64", "2"), ("dense", "float32", "2"), ("synthetic", "float64", "2")]
     assert "where the time goes: synthetic" in out
+    # and the whole-process figure: feax score in a child process, proposals per CPU-second
+    assert re.search(
+        r"== whole process: feax score .* on 4 dense scenes x 8 proposals: .* proposals per CPU-second", out
+    )
 
 
 def test_bench_grpo(run_bench):
