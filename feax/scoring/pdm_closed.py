@@ -88,23 +88,24 @@ HALF_PI = math.pi / 2.0
 # --------------------------------------------------------------------------------------------
 # Per-scene preparation (numpy, float64)
 # --------------------------------------------------------------------------------------------
-def _project_np(xy: np.ndarray, s: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """GEOS ``LineString.project``: (C, 2) vertices, (C,) arc lengths, (n, 2) points -> (n,)."""
-    a, d = xy[:-1], np.diff(xy, axis=0)
+def _project_origin(xy: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """GEOS ``LineString.project`` of the origin (the t0 rear axle) onto each path.
+
+    Args:
+        xy: (P, C, 2) path vertices, s: (P, C) arc lengths.
+
+    Returns:
+        (P,) arc lengths (per segment the parameter is clamped to [0, 1]; the first segment of
+        minimum distance wins).
+    """
+    a, d = xy[:, :-1], np.diff(xy, axis=1)
     l2 = (d * d).sum(-1)
-    rel = pts[:, None, :] - a[None]
+    rel = -a
     t = np.where(l2 > 0, np.clip((rel * d).sum(-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0), 0.0)
     dist = ((rel - t[..., None] * d) ** 2).sum(-1)
     j = dist.argmin(-1)
-    return s[j] + t[np.arange(len(pts)), j] * (s[j + 1] - s[j])
-
-
-def _interp_np(s: np.ndarray, y: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """scipy ``interp1d`` (linear) of the rows y (C, k) at q (n,) inside [s0, s_end]."""
-    i = np.clip(np.searchsorted(s, q), 1, len(s) - 1)
-    lo, hi = i - 1, i
-    slope = (y[hi] - y[lo]) / (s[hi] - s[lo])[:, None]
-    return slope * (q - s[lo])[:, None] + y[lo]
+    r = np.arange(len(xy))
+    return s[r, j] + t[r, j] * (s[r, j + 1] - s[r, j])
 
 
 @dataclass
@@ -132,12 +133,8 @@ def _paths(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         th = h + HALF_PI
         states.append(np.stack([x + np.cos(th) * off, y + np.sin(th) * off, h], -1))
     paths = np.stack(states)
-    progress = np.stack(
-        [
-            np.cumsum(np.append(0.0, np.linalg.norm(np.diff(p[:, :2], axis=0).T, axis=0)), dtype=np.float64)
-            for p in paths
-        ]
-    )
+    steps = np.linalg.norm(np.diff(paths[..., :2], axis=1), axis=-1)  # calculate_progress, per path
+    progress = np.cumsum(np.concatenate([np.zeros((len(paths), 1)), steps], 1), axis=1, dtype=np.float64)
     paths[..., 2] = np.unwrap(paths[..., 2], axis=1)
     return paths, progress
 
@@ -210,8 +207,7 @@ def _prepare(scene: Scene) -> _ScenePrep:
         raise ValueError(f"pdm_closed: scene token {scene.token!r} has a centerline of fewer than 2 vertices")
     paths, progress = _paths(scene)
     length = progress[:, -1].copy()
-    origin = np.zeros((1, 2))
-    s_start = np.array([_project_np(paths[p, :, :2], progress[p], origin)[0] for p in range(NUM_PATHS)])
+    s_start = _project_origin(paths[..., :2], progress)
     limit = float(scene.speed_limit)
     base = FALLBACK_SPEED_LIMIT if math.isnan(limit) else limit  # navsim: fallback only when missing
     targets = np.array(SPEED_FRACTIONS) * base
