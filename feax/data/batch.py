@@ -44,17 +44,22 @@ def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarra
     ptypes = np.full((B, P), -1, np.int64)
     pids = np.zeros((B, P), np.int64)
     on_route = np.zeros((B, P), bool)
+    cols = np.arange(V)
     for b, s in enumerate(scenes):
-        route = set(s.route_lane_ids.tolist())
-        for i in range(s.num_polygons):
-            ring = s.polygon(i)
-            polys[b, i, : len(ring)] = ring
-            polys[b, i, len(ring) :] = ring[0]  # closing padding: zero-length edges
-            nverts[b, i] = len(ring)
-            ptype = int(s.polygon_types[i])
-            ptypes[b, i] = ptype
-            pids[b, i] = s.polygon_ids[i]
-            on_route[b, i] = ptype in PolygonType.LANES and int(s.polygon_ids[i]) in route
+        n = s.num_polygons
+        if n == 0:
+            continue
+        off = np.asarray(s.polygon_offsets, np.int64)
+        counts = np.diff(off)
+        # vertex j of ring i, or the ring's first vertex past its end (closing padding: zero-length edges)
+        idx = off[:-1, None] + np.where(cols[None] < counts[:, None], cols[None], 0)
+        polys[b, :n] = s.polygon_vertices[idx]
+        nverts[b, :n] = counts
+        types = np.asarray(s.polygon_types, np.int64)
+        ptypes[b, :n] = types
+        pids[b, :n] = s.polygon_ids
+        lanes = np.isin(types, PolygonType.LANES)
+        on_route[b, :n] = lanes & np.isin(np.asarray(s.polygon_ids, np.int64), np.asarray(s.route_lane_ids, np.int64))
     route_ids = _pad_stack([s.route_lane_ids for s in scenes], 0)
     route_mask = _pad_stack([np.ones(len(s.route_lane_ids), bool) for s in scenes], 0)
     # pad the centerline by repeating its last vertex so that projection code stays finite
