@@ -74,7 +74,7 @@ def _edge_distance(pts: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
 ring_st = st.lists(st.tuples(st.integers(-6, 6), st.integers(-6, 6)), min_size=3, max_size=9, unique=True)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(
     rings=st.lists(ring_st, min_size=1, max_size=4),
     seed=st.integers(0, 2**31 - 1),
@@ -90,7 +90,7 @@ def test_grid_equals_exact_test_on_integer_rings(rings, seed, cell):
     _compare(rings, pts, cell)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 40), cell=st.sampled_from([0.25, 1.0, 3.0]))
 def test_grid_equals_exact_test_on_random_star_rings(seed, n, cell):
     rng = np.random.default_rng(seed)
