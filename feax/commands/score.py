@@ -8,6 +8,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Iterator
 
 HELP = "score proposals (.npz) against scene files with the NAVSIM v1 PDM scorer -> CSV"
 DESCRIPTION = (
@@ -157,7 +158,8 @@ def _score_batch(task: tuple) -> tuple[list[dict], int, int]:
         ref = scorer.reference_poses(batch)
         kinds = ["stored" if (bool(stored[b]) and choice != "pdm-closed") else "pdm-closed" for b in range(B)]
     batch = batch.replace(reference_trajectory=ref, has_reference=torch.ones(B, dtype=torch.bool))
-    parts, labels = [], []
+    parts: list = []
+    labels: list[tuple[int, str | None]] = []
     if traj is not None:
         parts.append(torch.from_numpy(np.ascontiguousarray(traj)))
         labels += [(k, None) for k in range(traj.shape[1])]
@@ -266,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict] = []
     failed = 0
     if args.workers == 1 or len(tasks) == 1:
-        results = map(_score_batch, tasks)
+        results: Iterator[tuple[list[dict], int, int]] = map(_score_batch, tasks)
     else:
         from concurrent.futures import ProcessPoolExecutor  # startup
 

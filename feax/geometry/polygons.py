@@ -253,7 +253,7 @@ class PolygonIndex:
             ce = torch.cat([polygons[:, :, :vc], nxt[:, :, :vc]], -1)  # (B, Pk, vc, 4); edges past nv are zero-length
             self.convex_edges = ce.reshape(-1, vc, 4)
             self.orient = orient.flatten()
-        self.grid = None
+        self.grid: tuple | None = None
         if region is not None and grid_cell > 0 and self.shape[1] > 0:
             self._build_grid(region, nv, grid_cell, grid_max)
 
@@ -329,6 +329,7 @@ class PolygonIndex:
 
     def _grid_cells(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """(B, M, 2) points -> (B * M,) flat cell index and (B * M,) bool "inside the grid"."""
+        assert self.grid is not None
         counts, start, e_poly, e_status, x0, y0, h, n_xy, Gx, Gy = self.grid
         B, M, _ = points.shape
         ci = torch.floor((points[..., 0] - x0[:, None]) / h[:, None])
@@ -341,6 +342,7 @@ class PolygonIndex:
 
     def _grid_status(self, points: Tensor) -> Tensor:
         """(B, M, 2) points -> (B, M, Pk) int8 status (0 outside, 1 inside, 2 run the exact test)."""
+        assert self.grid is not None
         counts, start, e_poly, e_status = self.grid[:4]
         B, M, _ = points.shape
         cell, ok = self._grid_cells(points)

@@ -645,7 +645,7 @@ def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadOb
 
 
 def _leads(
-    bt: _Batch, hits: Tensor, obj_prog: Tensor, maps: tuple, m: int, path_idx: Tensor, s_prev: Tensor, share: bool
+    bt: _LeadObjects, hits: Tensor, obj_prog: Tensor, maps: tuple, m: int, path_idx: Tensor, s_prev: Tensor, share: bool
 ) -> tuple[Tensor, Tensor, Tensor]:
     """One leading-agent refresh.
 
@@ -721,7 +721,7 @@ def _idm_step(
     return s + DT * v, v + DT * acc
 
 
-def _unroll(bt: _Batch, hits, obj_prog, maps, path_idx, target, s, v, lead, steps: range, share: bool):
+def _unroll(bt: _LeadObjects, hits, obj_prog, maps, path_idx, target, s, v, lead, steps: range, share: bool):
     """IDM unroll over `steps` (time indices); returns the progress and speed histories."""
     hist_s, hist_v = [], []
     x_lead, v_lead, l_r = lead
@@ -872,7 +872,8 @@ def pdm_closed_trajectory(
         (51, 3) for one Scene, else (B, 51, 3): rear-axle poses (x, y, heading) at t = 0 .. 5 s.
     """
     single = isinstance(scenes, Scene)
-    if single:
+    scene_list: list[Scene]
+    if isinstance(scenes, Scene):
         scene_list = [scenes]
     elif isinstance(scenes, SceneBatch):
         scene_list = batch_to_scenes(scenes)
