@@ -1,0 +1,430 @@
+"""The batched PDM-Closed planner: IDM unroll of 15 proposals per scene, scoring, extension of the chosen one."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from feax.data.batch import collate_scenes, uncollate
+from feax.data.scene import Scene
+from feax.geometry.polygons import compact_mask
+from feax.scoring.pdm_closed.constants import (
+    DT,
+    FORECAST_HOLD,
+    HL,
+    HW,
+    IDM_ACCEL_MAX,
+    IDM_DECEL_MAX,
+    IDM_EXPONENT,
+    IDM_HEADWAY,
+    IDM_MIN_GAP,
+    LEAD_REFRESH,
+    NUM_MAPS,
+    NUM_PATHS,
+    NUM_PROPOSAL_STEPS,
+    NUM_PROPOSALS,
+    NUM_SPEEDS,
+    NUM_TRAJECTORY_STEPS,
+    RAC,
+)
+from feax.scoring.pdm_closed.geometry import (
+    _box_box_distance,
+    _corridor_hits,
+    _interp,
+    _pad,
+    _project_near,
+)
+from feax.scoring.pdm_closed.prepare import (
+    _prepare,
+    _ScenePrep,
+)
+from feax.scoring.simulator import initial_states, simulate
+from feax.scoring.subscores import aggregate, normalise_progress, score_states
+from feax.types import NUM_AGENT_STEPS, AgentType, SceneBatch
+
+
+# --------------------------------------------------------------------------------------------
+# The batched planner
+# --------------------------------------------------------------------------------------------
+@dataclass
+class PDMClosedOutput:
+    """PDM-Closed of B scenes.
+
+    Attributes:
+        trajectory: (B, 51, 3) the chosen proposal's poses at t = 0 .. 5 s.
+        proposals: (B, 15, 41, 3) every proposal's poses at t = 0 .. 4 s (index = path * 5 +
+            speed; paths centerline, -1 m, +1 m; speeds 0.2 .. 1.0 x the limit).
+        choice: (B,) int64 chosen proposal.
+        scores: (B, 15) PDMS of the proposals (EP normalised over the 15).
+        progress: (B, 15, 51) IDM progress along the proposal's path (m; the chosen row runs to
+            51 steps, the others hold their step-40 value after 4 s).
+        speed: (B, 15, 51) IDM speed, m/s (same convention).
+    """
+
+    trajectory: Tensor
+    proposals: Tensor
+    choice: Tensor
+    scores: Tensor
+    progress: Tensor
+    speed: Tensor
+
+
+class _Batch:
+    """Padded tensors of B prepared scenes."""
+
+    def __init__(self, preps: Sequence[_ScenePrep]) -> None:
+        B = len(preps)
+        t = torch.from_numpy
+        self.B = B
+        self.paths = (
+            t(_pad([p.paths.transpose(1, 0, 2) for p in preps], (NUM_PATHS, 3), edge=True))
+            .permute(0, 2, 1, 3)
+            .contiguous()
+        )  # (B, 3, C, 3)
+        self.progress = (
+            t(_pad([p.progress.T for p in preps], (NUM_PATHS,), edge=True)).permute(0, 2, 1).contiguous()
+        )  # (B, 3, C)
+        self.n = torch.tensor([p.paths.shape[1] for p in preps], dtype=torch.long)
+        self.length = t(np.stack([p.length for p in preps]))  # (B, 3)
+        self.s_start = t(np.stack([p.s_start for p in preps]))  # (B, 3)
+        self.targets = t(np.stack([p.targets for p in preps]))  # (B, 5)
+        self.v0 = torch.tensor([p.v0 for p in preps], dtype=torch.float64)
+        # forecast objects (B, N)
+        self.N = max([len(p.types) for p in preps] + [0])
+        self.boxes0 = t(_pad([p.boxes0 for p in preps], (5,)))
+        self.dxy = t(_pad([p.dxy for p in preps], (2,)))
+        self.types = t(_pad([p.types for p in preps], (), fill=-1, dtype=np.int64))
+        self.speed = t(_pad([p.speed for p in preps], ()))
+        self.collided = t(_pad([p.collided for p in preps], (), dtype=bool))
+        self.mask = self.types >= 0
+        corr = [c for p in preps for c in p.corridors]  # B * 3
+        self.corr = t(_pad(corr, (2,), edge=True))  # (B * 3, K, 2)
+        self.corr_n = torch.tensor([len(c) for c in corr], dtype=torch.long)
+
+    def maps(self) -> tuple[Tensor, ...]:
+        """Forecast boxes on the 26 maps: centre x, y, cos, sin, half length, half width, heading,
+        each (B, 26, N)."""
+        dt = torch.arange(NUM_MAPS, dtype=torch.float64) * FORECAST_HOLD
+        dt = dt.double() * DT  # float(sample) * 0.1
+        cx = self.boxes0[None, :, :, 0] + dt[:, None, None] * self.dxy[None, :, :, 0]
+        cy = self.boxes0[None, :, :, 1] + dt[:, None, None] * self.dxy[None, :, :, 1]
+        h = self.boxes0[..., 2]
+        c, s = torch.cos(h), torch.sin(h)
+        shape = (self.B, NUM_MAPS, self.N)
+        return (
+            cx.permute(1, 0, 2),
+            cy.permute(1, 0, 2),
+            c[:, None].expand(shape),
+            s[:, None].expand(shape),
+            (self.boxes0[..., 3] / 2)[:, None].expand(shape),
+            (self.boxes0[..., 4] / 2)[:, None].expand(shape),
+            h[:, None].expand(shape),
+        )
+
+
+class _LeadObjects:
+    """The objects that can lead (they meet some corridor on some map), compacted per scene."""
+
+    def __init__(self, bt: "_Batch", sel: Tensor, valid: Tensor) -> None:
+        self.sel = sel  # (B, Nh) index into the scene's forecast objects
+        self.N = sel.shape[1]
+        g = lambda x: x.gather(1, sel)  # noqa: E731
+        self.boxes0 = bt.boxes0.gather(1, sel[..., None].expand(-1, -1, 5))
+        self.speed = g(bt.speed)
+        self.types = torch.where(valid, g(bt.types), torch.full_like(sel, -1))
+        self.progress, self.paths, self.n, self.length = bt.progress, bt.paths, bt.n, bt.length
+
+
+def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadObjects]:
+    """Corridor hits of every forecast map and the hit objects' progress along each path.
+
+    Returns:
+        hits (B, 3, 26, Nh) bool (collided objects removed), progress (B, 3, 26, Nh) of the
+        hit centroids (0 elsewhere), and the Nh compacted objects.
+    """
+    B, N = bt.B, bt.N
+    if N == 0:
+        sel = torch.zeros(B, 0, dtype=torch.long)
+        empty = torch.zeros(B, NUM_PATHS, NUM_MAPS, 0)
+        return empty.bool(), empty.double(), _LeadObjects(bt, sel, sel.bool())
+    usable = bt.mask & ~bt.collided  # (B, N)
+    moving = (bt.dxy != 0).any(-1)
+    # queries (scene, path, map, object): every map for moving objects, map 0 for the others
+    q = usable[:, None, None, :] & (moving[:, None, None, :] | (torch.arange(NUM_MAPS) == 0)[None, None, :, None])
+    q = q.expand(B, NUM_PATHS, NUM_MAPS, N)
+    bi, pi, mi, ni = torch.nonzero(q, as_tuple=True)
+    found = _corridor_hits(bt.corr, bt.corr_n, bi * NUM_PATHS + pi, tuple(v[bi, mi, ni] for v in maps))
+    h = torch.zeros(B, NUM_PATHS, NUM_MAPS, N, dtype=torch.bool)
+    h[bi, pi, mi, ni] = found
+    h = torch.where(moving[:, None, None, :], h, h[:, :, :1])  # stationary: the same on every map
+    sel, valid = compact_mask(h.any(2).any(1))  # (B, Nh)
+    Nh = sel.shape[1]
+    hits = h.gather(3, sel[:, None, None, :].expand(B, NUM_PATHS, NUM_MAPS, Nh)) & valid[:, None, None, :]
+    prog = torch.zeros(B, NUM_PATHS, NUM_MAPS, Nh, dtype=torch.float64)
+    bi, pi, mi, ni = torch.nonzero(hits, as_tuple=True)
+    if bi.numel():
+        on = sel[bi, ni]
+        pts = torch.stack([maps[0][bi, mi, on], maps[1][bi, mi, on]], -1)
+        r = bi * NUM_PATHS + pi
+        rows = bt.progress.reshape(B * NUM_PATHS, -1)
+        xy = bt.paths[..., :2].reshape(B * NUM_PATHS, -1, 2)
+        n = bt.n[:, None].expand(B, NUM_PATHS).reshape(-1)
+        # a hit centroid lies within the corridor's reach of the path: sqrt(2) half widths
+        # (square caps) plus the object's circumradius
+        bound = math.sqrt(2) * HW + torch.hypot(maps[4][bi, mi, on], maps[5][bi, mi, on]) + 1e-6
+        out = _project_near(xy, rows, n, r, pts, bound)
+        prog[bi, pi, mi, ni] = out
+    return hits, prog, _LeadObjects(bt, sel, valid)
+
+
+def _leads(
+    bt: _LeadObjects, hits: Tensor, obj_prog: Tensor, maps: tuple, m: int, path_idx: Tensor, s_prev: Tensor, share: bool
+) -> tuple[Tensor, Tensor, Tensor]:
+    """One leading-agent refresh.
+
+    Args:
+        hits: (B, 3, 26, N) corridor hits (collided objects removed), obj_prog: (B, 3, 26, N)
+            centroid progress along each path; maps: forecast boxes (B, 26, N) each; m: map index;
+        path_idx: (B, P) path of each row; s_prev: (B, P, L) progress at the previous step;
+        share: navsim's proposal phase (one buffer per path shared in order) or the extension
+            (a fresh buffer per proposal).
+
+    Returns:
+        x_lead, v_lead, l_r: (B, P, L).
+    """
+    B, P, L = s_prev.shape
+    gi = path_idx[..., None].expand(B, P, bt.N)
+    hit = hits[:, :, m].gather(1, gi)  # (B, P, N)
+    prog = obj_prog[:, :, m].gather(1, gi)
+    length = bt.length.gather(1, path_idx)[..., None].expand(B, P, L)
+    ahead = hit[:, :, None, :] & (prog[:, :, None, :] > s_prev[..., None])  # (B, P, L, N)
+    any_ahead = ahead.any(-1)
+    v_own = torch.zeros_like(s_prev)
+    x_lead = length.clone()
+    if bool(any_ahead.any()):
+        rows = bt.progress[torch.arange(B)[:, None], path_idx].reshape(B * P, -1)
+        states = bt.paths[torch.arange(B)[:, None], path_idx].reshape(B * P, -1, 3)
+        n = bt.n[:, None].expand(B, P).reshape(-1)
+        pose = _interp(rows, states, n, s_prev.reshape(B * P, L)).reshape(B, P, L, 3)
+        eh = pose[..., 2]
+        ec, es = torch.cos(eh), torch.sin(eh)
+        ecx, ecy = pose[..., 0] + RAC * ec, pose[..., 1] + RAC * es
+        cx, cy, oc, os_, ohl, ohw, oh = (v[:, m][:, None, None, :] for v in maps)  # (B, 1, 1, N)
+        hl_e = torch.full_like(ecx, HL)[..., None]
+        hw_e = torch.full_like(ecx, HW)[..., None]
+        d = _box_box_distance(
+            (ecx[..., None], ecy[..., None], ec[..., None], es[..., None], hl_e, hw_e, eh[..., None]),
+            (cx, cy, oc, os_, ohl, ohw, oh),
+        )
+        d = torch.where(ahead, d, torch.full_like(d, float("inf")))
+        k = d.argmin(-1)  # first object on ties
+        dmin = d.gather(-1, k[..., None]).squeeze(-1)
+        x_lead = torch.where(any_ahead, s_prev + dmin, length)
+        heading = bt.boxes0[..., 2][:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
+        speed = bt.speed[:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
+        kind = bt.types[:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
+        is_agent = (kind >= 0) & (kind <= AgentType.BICYCLE)
+        rel = torch.atan2(torch.sin(heading - eh), torch.cos(heading - eh))
+        v_own = torch.where(is_agent, speed * torch.cos(rel), torch.zeros_like(speed))
+    free = ~any_ahead
+    if share:
+        # buffer shared by the path's proposals in order: a field keeps the value of the last
+        # earlier proposal that wrote it (v_lead by a proposal with a lead, l_r by a free one)
+        order = torch.arange(L).expand(B, P, L)
+        last = torch.cummax(torch.where(any_ahead, order, torch.full_like(order, -1)), -1).values
+        v_lead = torch.where(last >= 0, v_own.gather(-1, last.clamp(min=0)), torch.zeros_like(v_own))
+        l_r = torch.where(
+            torch.cummax(free.long(), -1).values > 0, torch.full_like(s_prev, HL), torch.zeros_like(s_prev)
+        )
+    else:
+        v_lead = torch.where(any_ahead, v_own, torch.zeros_like(v_own))
+        l_r = torch.where(free, torch.full_like(s_prev, HL), torch.zeros_like(s_prev))
+    return x_lead, v_lead, l_r
+
+
+def _idm_step(
+    s: Tensor, v: Tensor, target: Tensor, x_lead: Tensor, v_lead: Tensor, l_r: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``BatchIDMPolicy.propagate``: one Euler step of the IDM (navsim's operation order)."""
+    s_star = IDM_MIN_GAP + v * IDM_HEADWAY + (v * (v - v_lead)) / (2 * math.sqrt(IDM_ACCEL_MAX * IDM_DECEL_MAX))
+    s_alpha = torch.clamp(x_lead - s - l_r, min=IDM_MIN_GAP)
+    s_alpha = torch.where(torch.isnan(x_lead - s - l_r), x_lead - s - l_r, s_alpha)  # np.maximum propagates NaN
+    acc = IDM_ACCEL_MAX * (1 - (v / target) ** IDM_EXPONENT - (s_star / s_alpha) ** 2)
+    acc = torch.clamp(acc, -IDM_DECEL_MAX, IDM_ACCEL_MAX)
+    return s + DT * v, v + DT * acc
+
+
+def _unroll(bt: _LeadObjects, hits, obj_prog, maps, path_idx, target, s, v, lead, steps: range, share: bool):
+    """IDM unroll over `steps` (time indices); returns the progress and speed histories."""
+    hist_s, hist_v = [], []
+    x_lead, v_lead, l_r = lead
+    for i in steps:
+        if i % LEAD_REFRESH == 0:
+            x_lead, v_lead, l_r = _leads(bt, hits, obj_prog, maps, i // FORECAST_HOLD, path_idx, s, share)
+        s, v = _idm_step(s, v, target, x_lead, v_lead, l_r)
+        hist_s.append(s)
+        hist_v.append(v)
+    return torch.stack(hist_s, -1), torch.stack(hist_v, -1), (x_lead, v_lead, l_r)
+
+
+def _path_poses(bt: _Batch, path_idx: Tensor, progress: Tensor) -> Tensor:
+    """(B, P, L, T) progress on the rows' paths -> (B, P, L, T, 3) poses."""
+    B, P, L, T = progress.shape
+    ar = torch.arange(B)[:, None]
+    rows = bt.progress[ar, path_idx].reshape(B * P, -1)
+    states = bt.paths[ar, path_idx].reshape(B * P, -1, 3)
+    n = bt.n[:, None].expand(B, P).reshape(-1)
+    return _interp(rows, states, n, progress.reshape(B * P, L * T)).reshape(B, P, L, T, 3)
+
+
+def _forecast_batch(batch: SceneBatch, bt: _Batch) -> SceneBatch:
+    """The scenes with their agents replaced by the forecast (what the proposals are scored on)."""
+    B, N = bt.B, bt.N
+    step_map = torch.arange(NUM_AGENT_STEPS) // FORECAST_HOLD
+    dt = (step_map * FORECAST_HOLD).double() * DT
+    boxes = bt.boxes0[:, None].repeat(1, NUM_AGENT_STEPS, 1, 1)  # (B, 51, N, 5)
+    boxes[..., 0] = boxes[..., 0] + dt[None, :, None] * bt.dxy[:, None, :, 0]
+    boxes[..., 1] = boxes[..., 1] + dt[None, :, None] * bt.dxy[:, None, :, 1]
+    valid = (
+        (bt.mask & ~bt.collided)[:, None].expand(B, NUM_AGENT_STEPS, N).clone()
+    )  # the collided set is ignored throughout
+    vel = torch.zeros(B, N, 2, dtype=torch.float64)
+    vel[..., 0] = bt.speed
+    return batch.replace(
+        agent_boxes=boxes,
+        agent_valid=valid,
+        agent_types=bt.types.clone(),
+        agent_velocity=vel,
+        agent_ids=torch.zeros(B, N, dtype=torch.long),
+        agent_mask=bt.mask.clone(),
+    )
+
+
+def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> PDMClosedOutput:
+    """PDM-Closed of many scenes at once (the implementation behind `pdm_closed_trajectory`).
+
+    Args:
+        scenes: B scenes (each needs a centerline of at least 2 vertices).
+
+    Returns:
+        PDMClosedOutput (float64 tensors; `trajectory` in `dtype`).
+    """
+    scenes = list(scenes)
+    if not scenes:
+        raise ValueError("pdm_closed: no scenes")
+    preps = [_prepare(s) for s in scenes]
+    bt = _Batch(preps)
+    B = bt.B
+    maps = bt.maps()
+    hits, obj_prog, lead_bt = _lead_candidates(bt, maps)
+    lead_maps = tuple(v.gather(2, lead_bt.sel[:, None, :].expand(B, NUM_MAPS, -1)) for v in maps)
+    # 40-step unroll of all 15 proposals
+    path_idx = torch.arange(NUM_PATHS).expand(B, NUM_PATHS)
+    target = bt.targets[:, None, :].expand(B, NUM_PATHS, NUM_SPEEDS)
+    s = bt.s_start[..., None].expand(B, NUM_PATHS, NUM_SPEEDS).clone()
+    v = bt.v0[:, None, None].expand(B, NUM_PATHS, NUM_SPEEDS).clone()
+    zeros = torch.zeros_like(s)
+    hs, hv, lead = _unroll(
+        lead_bt,
+        hits,
+        obj_prog,
+        lead_maps,
+        path_idx,
+        target,
+        s,
+        v,
+        (zeros, zeros, zeros),
+        range(1, NUM_PROPOSAL_STEPS + 1),
+        share=True,
+    )
+    prog = torch.cat([s[..., None], hs], -1)  # (B, 3, 5, 41)
+    speed = torch.cat([v[..., None], hv], -1)
+    poses = _path_poses(bt, path_idx, prog).reshape(B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)
+    # simulate and score the 15 proposals on the forecast (EP normalised over the 15)
+    batch = collate_scenes(scenes)
+    fb = _forecast_batch(batch, bt)
+    s0 = initial_states(batch.ego_velocity.double(), batch.ego_acceleration.double()).repeat_interleave(
+        NUM_PROPOSALS, 0
+    )
+    states = simulate(s0, poses.reshape(B * NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)).reshape(
+        B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, -1
+    )
+    m = score_states(fb, states)
+    mult = m["nc"] * m["dac"]
+    best = (m["progress_m"] * mult).amax(1, keepdim=True)
+    ep = normalise_progress(m["progress_m"], mult, best, torch.ones_like(best))
+    pdms = aggregate(m["nc"], m["dac"], m["ddc"], m["ttc"], ep, m["comfort"])
+    choice = pdms.argmax(1)  # first index on ties
+    # the chosen proposal alone to 5 s, with a fresh lead buffer at every refresh
+    cp, cl = choice // NUM_SPEEDS, choice % NUM_SPEEDS
+    ar = torch.arange(B)
+    pick = lambda x: x[ar, cp, cl][:, None, None]  # noqa: E731
+    lead_c = tuple(pick(x) for x in lead)
+    es, ev, _ = _unroll(
+        lead_bt,
+        hits,
+        obj_prog,
+        lead_maps,
+        cp[:, None],
+        pick(target),
+        pick(hs[..., -1]),
+        pick(hv[..., -1]),
+        lead_c,
+        range(NUM_PROPOSAL_STEPS + 1, NUM_TRAJECTORY_STEPS + 1),
+        share=False,
+    )
+    prog_c = torch.cat([prog[ar, cp, cl][:, None, None], es], -1)  # (B, 1, 1, 51)
+    traj = _path_poses(bt, cp[:, None], prog_c).reshape(B, NUM_TRAJECTORY_STEPS + 1, 3)
+    prog_all = torch.cat(
+        [prog, prog[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1
+    ).reshape(B, NUM_PROPOSALS, -1)
+    speed_all = (
+        torch.cat([speed, speed[..., -1:].expand(-1, -1, -1, NUM_TRAJECTORY_STEPS - NUM_PROPOSAL_STEPS)], -1)
+        .reshape(B, NUM_PROPOSALS, -1)
+        .clone()
+    )
+    prog_all = prog_all.clone()
+    prog_all[ar, choice] = prog_c.reshape(B, -1)
+    speed_all[ar, choice] = torch.cat([speed[ar, cp, cl][:, None, None], ev], -1).reshape(B, -1)
+    return PDMClosedOutput(
+        trajectory=traj.to(dtype), proposals=poses, choice=choice, scores=pdms, progress=prog_all, speed=speed_all
+    )
+
+
+def pdm_closed_trajectory(
+    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 64
+) -> Tensor:
+    """PDM-Closed reference poses.
+
+    Args:
+        scenes: one Scene, a list of scenes, or a SceneBatch (its padded arrays are unpadded
+            per scene first).
+        chunk: scenes planned per batched call (results do not depend on it).
+
+    Returns:
+        (51, 3) for one Scene, else (B, 51, 3): rear-axle poses (x, y, heading) at t = 0 .. 5 s.
+    """
+    single = isinstance(scenes, Scene)
+    scene_list: list[Scene]
+    if isinstance(scenes, Scene):
+        scene_list = [scenes]
+    elif isinstance(scenes, SceneBatch):
+        scene_list = batch_to_scenes(scenes)
+    else:
+        scene_list = list(scenes)
+    out = (
+        torch.cat([pdm_closed(scene_list[i : i + chunk], dtype).trajectory for i in range(0, len(scene_list), chunk)])
+        if scene_list
+        else torch.zeros(0, NUM_TRAJECTORY_STEPS + 1, 3, dtype=dtype)
+    )
+    return out[0] if single else out
+
+
+def batch_to_scenes(batch: SceneBatch) -> list[Scene]:
+    """Unpad a SceneBatch back into Scenes (the arrays the PDM-Closed planner reads)."""
+    return uncollate(batch)
