@@ -13,8 +13,6 @@ import csv
 import math
 from pathlib import Path
 
-from feax.io import atomic_open
-
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
 COLUMNS = ("token", "proposal", "max_abs_curvature", "curvature_violation", "drivable_violation", "min_corner_sdf_m")
 
@@ -85,6 +83,7 @@ def write_csv(path: Path, rows: list[tuple]) -> None:
     value (a NaN in the report would read as a number)."""
     from feax.data.limits import clip_text  # startup
     from feax.errors import FeaxError  # startup
+    from feax.io import atomic_open  # startup: feax.io imports torch
 
     for r in rows:
         bad = [COLUMNS[i] for i in (2, 5) if not math.isfinite(r[i])]
