@@ -293,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
         if args.workers > 1 and len(tasks) > 1:
             pool.shutdown()
     for r in rows:  # never a NaN in the CSV: a non-finite score is a bug to report, not a number
-        bad_cols = [k for k in COLUMNS[2:] if not math.isfinite(r[k])]
+        bad_cols = [k for k in SCORES if not math.isfinite(r[k])]
         if bad_cols:
             raise FeaxError(
                 f"feax score: non-finite {', '.join(bad_cols)} for token {clip_text(r['token'])!r} proposal "

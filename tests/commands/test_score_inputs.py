@@ -46,7 +46,7 @@ def test_absurd_poses_are_errors_or_failed_rows(tmp_path, capsys, value, dtype):
     assert "1 non-finite proposal(s) scored 0" in capsys.readouterr().out
     rows = _rows(tmp_path / "s.csv")
     assert float(rows[0]["pdms"]) > 0.99 and float(rows[1]["pdms"]) == 0.0
-    assert all(np.isfinite(float(r[k])) for r in rows for k in r if k not in ("token", "proposal"))
+    assert all(np.isfinite(float(r[k])) for r in rows for k in r if k not in ("token", "proposal", "name", "reference"))
     # feasibility refuses them (it has no failed rows)
     assert main(["feasibility", "--scenes", str(d), "--proposals", str(p), "--out", str(tmp_path / "f.csv")]) == 1
     assert "implausible pose" in capsys.readouterr().err
@@ -103,7 +103,7 @@ def test_a_failed_csv_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path,
 
     monkeypatch.setattr(csv.DictWriter, "writerow", full_disk)
     assert _score(d, p, out) == 1
-    assert out.read_bytes() == before and sorted(x.name for x in out.parent.iterdir()) == ["s.csv"]
+    assert out.read_bytes() == before and sorted(x.name for x in out.parent.iterdir()) == ["s.csv", "s.summary.json"]
 
 
 def test_odd_valid_tokens_reach_the_csv_in_utf8(tmp_path):
@@ -124,7 +124,7 @@ def test_a_scene_without_route_or_reference_is_a_clean_error(tmp_path, capsys):
     )
     d, p = _setup(tmp_path, LINE[None, None].astype(np.float32), bare)
     assert _score(d, p, tmp_path / "s.csv") == 1
-    err = capsys.readouterr().err.splitlines()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("feax: error")]
     assert err[0] == (
         "feax: error: pdm_closed: scene token 'a' has no route centerline (fewer than 2 vertices), so PDM-Closed "
         "cannot plan it: give the scene a reference_trajectory or leave it out"
