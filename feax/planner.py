@@ -265,7 +265,29 @@ class DiffusionPlanner(nn.Module):
         sigma_min: float | None = None,
         noise_clip: float | None = None,
     ) -> dict[str, Tensor]:
-        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
+        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b).
+
+        Guidance differentiates the operators' costs, which torch's inference mode forbids
+        (Lightning evaluates under it by default): a guided loop then leaves inference mode and
+        works on ordinary copies of its inputs, so `sample`, `rollout` and `chain_log_prob` all
+        guide under ``Trainer(inference_mode=True)``.
+        """
+        guided = guide and len(self.guidance) > 0 and self.guidance_schedule.num_guided_steps > 0
+        if guided and torch.is_inference_mode_enabled():
+            with torch.inference_mode(False):
+                return self._loop(
+                    _ordinary_copy(batch),
+                    num_samples,
+                    noise=None if noise is None else noise.clone(),
+                    generator=generator,
+                    eta=eta,
+                    guide=guide,
+                    chain=None if chain is None else chain.clone(),
+                    record=record,
+                    step_noise=None if step_noise is None else step_noise.clone(),
+                    sigma_min=sigma_min,
+                    noise_clip=noise_clip,
+                )
         B, G = batch.batch_size, num_samples
         K = len(self.inference_timesteps)
         if step_noise is not None and step_noise.shape != (B, G, K, self.horizon, 3):
@@ -287,7 +309,7 @@ class DiffusionPlanner(nn.Module):
         else:
             x = torch.randn(B * G, self.horizon, 3, device=dev, generator=generator)
         context = None
-        if guide and len(self.guidance) and self.guidance_schedule.num_guided_steps > 0:
+        if guided:
             context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G))
         abar = self.schedule.alphas_cumprod
         states, x0s, log_probs = [x], [], []
@@ -369,33 +391,13 @@ class DiffusionPlanner(nn.Module):
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
         """
-        guide = guidance and len(self.guidance) > 0
-        if guide and torch.is_inference_mode_enabled():
-            # guidance differentiates the operators' costs, which inference mode forbids (Lightning
-            # evaluates under it by default): leave it and work on ordinary copies of the inputs
-            with torch.inference_mode(False):
-                batch = _ordinary_copy(batch)
-                noise = None if noise is None else noise.clone()
-                step_noise = None if step_noise is None else step_noise.clone()
-                final = self._loop(
-                    batch,
-                    num_samples,
-                    noise=noise,
-                    generator=generator,
-                    eta=eta,
-                    guide=True,
-                    step_noise=step_noise,
-                    sigma_min=sigma_min,
-                    noise_clip=noise_clip,
-                )["final"]
-                return self.normalizer.denormalize(self._clamp(final))
         final = self._loop(
             batch,
             num_samples,
             noise=noise,
             generator=generator,
             eta=eta,
-            guide=guide,
+            guide=guidance,
             step_noise=step_noise,
             sigma_min=sigma_min,
             noise_clip=noise_clip,

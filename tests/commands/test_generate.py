@@ -112,4 +112,3 @@ def test_generate_into_a_folder_with_another_curvature_filter_fails_cleanly(tmp_
     assert main(args) == 0
     assert main(args + ["--curvature-filter", "faithful"]) == 1
     assert "curvature filter off" in capsys.readouterr().out
-
