@@ -20,6 +20,7 @@ import math
 from pathlib import Path
 
 HELP = "feasibility report (curvature / drivable-area violations, corner SDF) of a proposals file"
+FLOAT_COLUMNS = ("max_abs_curvature", "min_corner_sdf_m")  # a NaN there would read as a number
 COLUMNS = (
     "token",
     "proposal",
@@ -122,7 +123,7 @@ def write_csv(path: Path, rows: list[tuple]) -> None:
     from feax.io import atomic_open  # startup: feax.io imports torch
 
     for r in rows:
-        bad = [COLUMNS[i] for i in (2, 5) if not math.isfinite(r[i])]
+        bad = [c for i, c in enumerate(COLUMNS) if c in FLOAT_COLUMNS and not math.isfinite(r[i])]
         if bad:
             raise FeaxError(
                 f"non-finite {', '.join(bad)} for token {clip_text(r[0])!r} proposal {r[1]} "

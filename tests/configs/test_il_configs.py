@@ -156,7 +156,9 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
     captured = capsys.readouterr()
     printed = captured.out
     feax_lines = [ln for ln in (captured.out + captured.err).splitlines() if ln.startswith("feax:")]
-    assert all(ln.startswith("feax: wrote evaluation of") for ln in feax_lines), feax_lines
+    # the protocol line, the output folder, and no warning
+    assert feax_lines[0] == "feax: evaluation protocol deterministic (DDIM eta 0, seed 0, guidance on)", feax_lines
+    assert all(ln.startswith("feax: wrote evaluation of") for ln in feax_lines[1:]), feax_lines
     # the il.yaml ResultsWriter drew its worst scenes (4 test scenes) with the intermediates
     assert len(drawn) == 4
     for kwargs in drawn:
