@@ -135,6 +135,8 @@ class DiffusionPlanner(nn.Module):
         self.schedule = NoiseSchedule(schedule, num_train_timesteps)
         self.inference_timesteps = ts
         self.normalizer = TrajectoryNormalizer(normalization, x_range, y_range, heading_range)
+        for reg in regularisers or []:
+            reg.bind_normalizer(self.normalizer)  # e.g. the curvature regulariser's bf16 path
         self.clamp_x0 = clamp_x0
         self.guidance_schedule = guidance_schedule
         self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
@@ -234,11 +236,32 @@ class DiffusionPlanner(nn.Module):
         Returns:
             (B, G, H, 3) standard normal noise on the batch's device.
         """
-        out = []
+        return self._seeded_noise(batch, num_samples, seed, steps=False)[0]
+
+    def chain_noise(self, batch: SceneBatch, num_samples: int = 1, seed: int = 0) -> tuple[Tensor, Tensor]:
+        """x_T and the noise of every stochastic step, drawn per scene like `initial_noise`.
+
+        x_T is drawn first from the scene's generator, so it equals `initial_noise`; a stochastic
+        evaluation then does not depend on batching either.
+
+        Returns:
+            (B, G, H, 3) x_T and (B, G, K, H, 3) step noise (K inference steps), standard normal.
+        """
+        x_T, steps = self._seeded_noise(batch, num_samples, seed, steps=True)
+        assert steps is not None  # asked for
+        return x_T, steps
+
+    def _seeded_noise(
+        self, batch: SceneBatch, num_samples: int, seed: int, steps: bool
+    ) -> tuple[Tensor, Tensor | None]:
+        K = len(self.inference_timesteps)
+        xs, ns = [], []
         for tok in batch.tokens:
             g = torch.Generator().manual_seed((zlib.crc32(tok.encode()) * 1_000_003 + int(seed)) % (2**63))
-            out.append(torch.randn(num_samples, self.horizon, 3, generator=g))
-        return torch.stack(out).to(batch.device)
+            xs.append(torch.randn(num_samples, self.horizon, 3, generator=g))
+            if steps:
+                ns.append(torch.randn(num_samples, K, self.horizon, 3, generator=g))
+        return torch.stack(xs).to(batch.device), (torch.stack(ns).to(batch.device) if steps else None)
 
     def _loop(
         self,
@@ -251,9 +274,39 @@ class DiffusionPlanner(nn.Module):
         guide: bool,
         chain: Tensor | None = None,
         record: bool = False,
+        step_noise: Tensor | None = None,
+        sigma_min: float | None = None,
+        noise_clip: float | None = None,
     ) -> dict[str, Tensor]:
-        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b)."""
+        """The one denoising loop (rows are scene-major: row b * G + g is sample g of scene b).
+
+        Guidance differentiates the operators' costs, which torch's inference mode forbids
+        (Lightning evaluates under it by default): a guided loop then leaves inference mode and
+        works on ordinary copies of its inputs, so `sample`, `rollout` and `chain_log_prob` all
+        guide under ``Trainer(inference_mode=True)``.
+        """
+        guided = guide and len(self.guidance) > 0 and self.guidance_schedule.num_guided_steps > 0
+        if guided and torch.is_inference_mode_enabled():
+            with torch.inference_mode(False):
+                return self._loop(
+                    _ordinary_copy(batch),
+                    num_samples,
+                    noise=None if noise is None else noise.clone(),
+                    generator=generator,
+                    eta=eta,
+                    guide=guide,
+                    chain=None if chain is None else chain.clone(),
+                    record=record,
+                    step_noise=None if step_noise is None else step_noise.clone(),
+                    sigma_min=sigma_min,
+                    noise_clip=noise_clip,
+                )
         B, G = batch.batch_size, num_samples
+        K = len(self.inference_timesteps)
+        if step_noise is not None and step_noise.shape != (B, G, K, self.horizon, 3):
+            raise ValueError(f"step_noise must have shape {(B, G, K, self.horizon, 3)}, got {tuple(step_noise.shape)}")
+        # per-call sampler settings, passed only when set (samplers without them keep working)
+        overrides = {k: v for k, v in (("sigma_min", sigma_min), ("noise_clip", noise_clip)) if v is not None}
         dev = batch.device
         tokens, mask = self.encode(batch)
         ego = self.ego_features(batch)
@@ -269,7 +322,7 @@ class DiffusionPlanner(nn.Module):
         else:
             x = torch.randn(B * G, self.horizon, 3, device=dev, generator=generator)
         context = None
-        if guide and len(self.guidance) and self.guidance_schedule.num_guided_steps > 0:
+        if guided:
             context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=dev).repeat_interleave(G))
         abar = self.schedule.alphas_cumprod
         states, x0s, log_probs = [x], [], []
@@ -283,7 +336,10 @@ class DiffusionPlanner(nn.Module):
             if context is not None and j is not None:
                 x0 = x0 + self.guidance_delta(x0, context, j)
             prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
-            step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev)
+            noise_k = (
+                None if step_noise is None else step_noise[:, :, k].reshape(B * G, self.horizon, 3).to(dev, x.dtype)
+            )
+            step = self.sampler.step(x, x0, t, t_prev, abar, generator, eta=eta, prev=prev, noise=noise_k, **overrides)
             x = step.prev
             if record or chain is not None:
                 states.append(x)
@@ -326,30 +382,39 @@ class DiffusionPlanner(nn.Module):
         noise: Tensor | None = None,
         eta: float | None = None,
         guidance: bool = True,
+        step_noise: Tensor | None = None,
+        sigma_min: float | None = None,
+        noise_clip: float | None = None,
     ) -> Tensor:
         """Plan trajectories.
 
         Args:
             batch: B scenes.
             num_samples: G samples per scene.
-            generator: source of x_T (when `noise` is None) and of stochastic steps.
+            generator: source of x_T (when `noise` is None) and of stochastic steps (when
+                `step_noise` is None).
             noise: (B, G, H, 3) explicit x_T (e.g. `initial_noise`).
             eta: sampler stochasticity override (DDIM: 0 deterministic).
             guidance: apply the guidance operators on the steps `guidance_schedule` selects.
+            step_noise: (B, G, K, H, 3) explicit standard normal noise of the K stochastic steps
+                (e.g. `chain_noise`); ignored by deterministic steps.
+            sigma_min, noise_clip: per-call sigma floor and noise clip of stochastic steps
+                (`DDIMSampler.step`; None: the sampler's own). The authors evaluate with 1e-4 / 1.
 
         Returns:
             (B, G, H, 3) poses (x, y, heading) in metres / radians, t0 rear-axle frame.
         """
-        guide = guidance and len(self.guidance) > 0
-        if guide and torch.is_inference_mode_enabled():
-            # guidance differentiates the operators' costs, which inference mode forbids (Lightning
-            # evaluates under it by default): leave it and work on ordinary copies of the inputs
-            with torch.inference_mode(False):
-                batch = _ordinary_copy(batch)
-                noise = None if noise is None else noise.clone()
-                final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=True)["final"]
-                return self.normalizer.denormalize(self._clamp(final))
-        final = self._loop(batch, num_samples, noise=noise, generator=generator, eta=eta, guide=guide)["final"]
+        final = self._loop(
+            batch,
+            num_samples,
+            noise=noise,
+            generator=generator,
+            eta=eta,
+            guide=guidance,
+            step_noise=step_noise,
+            sigma_min=sigma_min,
+            noise_clip=noise_clip,
+        )["final"]
         return self.normalizer.denormalize(self._clamp(final))
 
     @torch.no_grad()

@@ -41,6 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default %(default)s; ~0.3 s per scene per core)",
     )
     parser.add_argument(
+        "--curvature-filter",
+        choices=("off", "faithful"),
+        default="off",
+        dest="curvature_filter",
+        help="reject experts that break the adaptive curvature bound (faithful: the paper's definition, float64) "
+        "or keep every expert as NAVSIM does (default %(default)s; docs/synthetic.md)",
+    )
+    parser.add_argument(
         "--report", action="store_true", help="write and print the dataset report (distributions, BEV PNGs)"
     )
     parser.add_argument(
@@ -99,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=not args.no_progress,
             reference_splits=ref,
+            curvature_filter=args.curvature_filter,
         )
     except DatasetIntegrityError as exc:
         print(f"feax generate: {exc}")

@@ -105,13 +105,25 @@ def test_paper_vlm_features_config(dataset, tmp_path):
     assert main(fit_args(dataset, tmp_path, "il.yaml", "paper/il.yaml", "paper/vlm_features.yaml", extra=extra)) == 0
 
 
-def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path, capsys):
-    """`feax fit` writes last.ckpt and the best-by-val/pdms checkpoint; `feax test --ckpt_path` prints the subscores;
-    `ILModule.load_from_checkpoint` rebuilds the planner from the CLI's saved config and samples identically."""
+def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path, capsys, monkeypatch):
+    """`feax fit` writes last.ckpt and the best-by-val/pdms checkpoint; `feax test --ckpt_path` prints the subscores
+    and no feax warning, and its worst-scene renders hold the guidance pictures (under Lightning's default
+    inference mode); `ILModule.load_from_checkpoint` rebuilds the planner from the CLI's saved config and samples
+    identically."""
     import torch
 
+    from feax import viz
     from feax.data.scene import collate_scenes, load_scenes
     from feax.modules import ILModule
+
+    drawn: list[dict] = []
+    real_render = viz.render_scene
+
+    def spy(scene, plan, **kwargs):
+        drawn.append(kwargs)
+        return real_render(scene, plan, **kwargs)
+
+    monkeypatch.setattr(viz, "render_scene", spy)
 
     log = [f"--trainer.logger.init_args.save_dir={tmp_path}", "--trainer.logger.init_args.name=run"]
     args = fit_args(dataset, tmp_path, "il.yaml", extra=log)
@@ -139,8 +151,19 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
         *log,
         f"--ckpt_path={last}",
     ]
+    drawn.clear()  # the fit's validation pictures (BEVImageLogger)
     assert main(test_args) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
+    feax_lines = [ln for ln in (captured.out + captured.err).splitlines() if ln.startswith("feax:")]
+    # the protocol line, the output folder, and no warning
+    assert feax_lines[0] == "feax: evaluation protocol deterministic (DDIM eta 0, seed 0, guidance on)", feax_lines
+    assert all(ln.startswith("feax: wrote evaluation of") for ln in feax_lines[1:]), feax_lines
+    # the il.yaml ResultsWriter drew its worst scenes (4 test scenes) with the intermediates
+    assert len(drawn) == 4
+    for kwargs in drawn:
+        assert kwargs["plan_before_guidance"].shape == (8, 3)
+        assert kwargs["x0_steps"].shape == (5, 8, 3)  # one x0 per DDIM step of planner/feaxdrive_il.yaml
     for key in (
         "test/pdms",
         "test/nc",
@@ -150,8 +173,24 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
         "test/ep",
         "test/da_violation_rate",
         "test/curvature_violation_rate",
+        *(
+            f"test/feasibility/{b}/{f}"
+            for b in ("standstill", "0-2mps", "ge2mps", "all")
+            for f in ("faithful", "physical", "expert", "drivable")
+        ),
     ):
         assert key in printed, key
+    assert "feax: evaluation protocol deterministic (DDIM eta 0, seed 0" in printed
+    assert "| bucket | scenes | curv. faithful | curv. physical | expert curv. | DA viol. |" in printed
+    # the authors' protocol as an overlay: stochastic, named in the output and in summary.json
+    assert main(test_args[:3] + ["--config", str(CONFIGS / "eval" / "authors_protocol.yaml")] + test_args[3:]) == 0
+    printed = capsys.readouterr().out
+    assert "evaluation protocol authors' stochastic (DDIM eta 1, sigma floor 0.0001, noise clip +-1, seed 0" in printed
+    summaries = sorted((tmp_path / "run").glob("version_*/evaluation/summary.json"), key=lambda p: p.stat().st_mtime)
+    import json
+
+    assert json.loads(summaries[-1].read_text())["protocol"]["name"] == "authors_stochastic"
+    assert json.loads(summaries[-2].read_text())["protocol"]["name"] == "deterministic"
     a = ILModule.load_from_checkpoint(last, map_location="cpu")
     b = ILModule.load_from_checkpoint(last, map_location="cpu")
     a.eval(), b.eval()

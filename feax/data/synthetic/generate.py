@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import time
 import zlib
 from collections import Counter
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
@@ -25,7 +27,9 @@ from tqdm import tqdm
 
 from feax.data.scene import FORMAT_VERSION, Scene, read_scenes, write_shard
 from feax.data.synthetic.manifest import (
+    MANIFEST_NAME,
     SPLITS,
+    STATS_NAME,
     DatasetIntegrityError,
     Manifest,
     ShardEntry,
@@ -35,16 +39,89 @@ from feax.data.synthetic.manifest import (
     write_stats,
 )
 from feax.data.synthetic.maps import HARD_RANGES, SCENE_TYPES, TRAIN_RANGES
-from feax.data.synthetic.scenes import SCENE_MIX, Rejected, generate_scene
+from feax.data.synthetic.scenes import CURVATURE_FILTERS, SCENE_MIX, Rejected, generate_scene
+from feax.io import remove_stale_temporaries
 from feax.scoring.pdm_closed import pdm_closed_trajectory
 
 GENERATOR = "feax.data.synthetic"
-GENERATOR_VERSION = "3"  # bump whenever the same seed would give different scenes
+# bump whenever the same seed would give different scenes. 3: no curvature rejection by default
+# (the chord estimator in float64 when asked for), so the stop-and-go experts stay. 4: the v3
+# variety (highways, one-way roads, trucks, NaN speed limits, converter-like centerline spacing)
+GENERATOR_VERSION = "4"
 MAX_ATTEMPTS = 40
 DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 # PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
 # evaluation splits by default; train references are opt-in (`feax reference` can add them later)
 DEFAULT_REFERENCE_SPLITS = ("val", "test", "test-hard")
+# measured CPU-seconds per accepted scene (drafts, simulation, checks, shard writing) and per
+# PDM-Closed reference, on the project's 2-core machine (`python bench/bench_generate.py`: 0.023
+# to 0.033 s per scene and 0.32 to 0.61 s per reference, quiet to busy); they set the time a
+# generation announces before it starts (`estimate_generation`)
+SCENE_CPU_S = 0.03
+REFERENCE_CPU_S = 0.4
+
+
+@dataclass(frozen=True)
+class GenerationEstimate:
+    """What a generation will make and about how long it takes.
+
+    Attributes:
+        scenes: scenes to generate (shards already on disk not counted).
+        references: of those, scenes that get a PDM-Closed reference.
+        workers: worker processes the generation will use.
+        cpu_s: estimated CPU-seconds (measured per-scene rates `SCENE_CPU_S`, `REFERENCE_CPU_S`).
+        wall_s: estimated wall seconds on `workers` free cores.
+    """
+
+    scenes: int
+    references: int
+    workers: int
+    cpu_s: float
+    wall_s: float
+
+
+def shard_cost(count: int, with_reference: bool) -> float:
+    """Estimated CPU-seconds of a shard of `count` scenes."""
+    return count * (SCENE_CPU_S + (REFERENCE_CPU_S if with_reference else 0.0))
+
+
+def estimate_generation(
+    sizes: dict[str, int],
+    shard_size: int = 250,
+    reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
+    workers: int | None = None,
+) -> GenerationEstimate:
+    """The scenes, references and time of `generate_dataset` with these arguments, from scratch.
+
+    >>> e = estimate_generation({"train": 1000, "test": 100}, reference_splits=["test"], workers=2)
+    >>> (e.scenes, e.references, e.workers, round(e.cpu_s), round(e.wall_s))
+    (1100, 100, 2, 73, 36)
+    """
+    plan = shard_plan(sizes, shard_size)
+    refs = set(reference_splits)
+    n_workers = max(1, min(workers or (os.cpu_count() or 1), len(plan)))
+    cpu = sum(shard_cost(c, s in refs) for s, _, c in plan)
+    return GenerationEstimate(
+        scenes=sum(c for _, _, c in plan),
+        references=sum(c for s, _, c in plan if s in refs),
+        workers=n_workers,
+        cpu_s=cpu,
+        wall_s=cpu / n_workers,
+    )
+
+
+def format_duration(seconds: float) -> str:
+    """A rough human duration: '40 s', '12 min', '1 h 35 min'.
+
+    >>> [format_duration(s) for s in (42, 61, 725, 5700)]
+    ['40 s', '1 min', '12 min', '1 h 35 min']
+    """
+    if seconds < 60:
+        return f"{max(10, int(round(seconds / 10.0)) * 10)} s"
+    minutes = int(round(seconds / 60.0))
+    if minutes < 60:
+        return f"{minutes} min"
+    return f"{minutes // 60} h {minutes % 60:02d} min"
 
 
 def _split_code(split: str) -> int:
@@ -80,7 +157,13 @@ def _one_torch_thread() -> Iterator[None]:
 
 
 def generate_shard_scenes(
-    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool = True
+    seed: int,
+    split: str,
+    shard: int,
+    count: int,
+    shard_size: int,
+    with_reference: bool = True,
+    curvature_filter: str = "off",
 ) -> tuple[list[Scene], int, Counter]:
     """The scenes of one shard (deterministic), the number of drafts drawn and rejection reasons.
 
@@ -88,11 +171,11 @@ def generate_shard_scenes(
     computed the same way in and out of a pool; the caller's thread count is restored after.
     """
     with _one_torch_thread():
-        return _shard_scenes(seed, split, shard, count, shard_size, with_reference)
+        return _shard_scenes(seed, split, shard, count, shard_size, with_reference, curvature_filter)
 
 
 def _shard_scenes(
-    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool
+    seed: int, split: str, shard: int, count: int, shard_size: int, with_reference: bool, curvature_filter: str
 ) -> tuple[list[Scene], int, Counter]:
     ranges = _ranges(split)
     kinds = list(SCENE_MIX)
@@ -116,7 +199,12 @@ def _shard_scenes(
             rng = np.random.default_rng([seed, code, slot, attempt + 1])
             try:
                 scene, _ = generate_scene(
-                    rng, token, ranges, kind=kind, log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}"
+                    rng,
+                    token,
+                    ranges,
+                    kind=kind,
+                    log_name=f"{GENERATOR}-v{GENERATOR_VERSION}:{kind}",
+                    curvature_filter=curvature_filter,
                 )
             except Rejected as exc:
                 reasons[exc.reason] += 1
@@ -130,20 +218,21 @@ def _shard_scenes(
     return scenes, drafts, reasons
 
 
-def add_reference(scenes: list[Scene], batch: int = 1) -> None:
-    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place (one scene at a time: padding a
-    batch to its largest scene made PDM-Closed slower per scene, measured 0.32 s at 1 vs 0.72 s at 32)."""
-
-    for i in range(0, len(scenes), batch):
-        part = scenes[i : i + batch]
-        ref = pdm_closed_trajectory(part).detach().cpu().numpy().astype(np.float32)
-        for s, r in zip(part, ref):
-            s.reference_trajectory = r
+def add_reference(scenes: list[Scene], batch: int = 64) -> None:
+    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, `batch` scenes per batched call
+    (the result does not depend on it; one scene at a time is about 5x slower per scene)."""
+    if not scenes:
+        return
+    ref = pdm_closed_trajectory(scenes, chunk=batch).detach().cpu().numpy().astype(np.float32)
+    for s, r in zip(scenes, ref):
+        s.reference_trajectory = r
 
 
 def _work(task: tuple) -> dict:
-    out, seed, split, shard, count, shard_size, with_reference = task
-    scenes, drafts, reasons = generate_shard_scenes(seed, split, shard, count, shard_size, with_reference)
+    out, seed, split, shard, count, shard_size, with_reference, curvature_filter = task
+    scenes, drafts, reasons = generate_shard_scenes(
+        seed, split, shard, count, shard_size, with_reference, curvature_filter
+    )
     rel = f"{split}/shard-{shard:05d}.npz"
     path = write_shard(Path(out) / rel, scenes)
     return {
@@ -167,6 +256,7 @@ def generate_dataset(
     progress: bool = True,
     reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
     on_shard: Callable[[dict], None] | None = None,
+    curvature_filter: str = "off",
 ) -> Manifest:
     """Generate (or finish generating) a dataset folder.
 
@@ -180,6 +270,8 @@ def generate_dataset(
         reference_splits: splits whose scenes get the PDM-Closed reference (scene key
             ``reference_trajectory``) at generation.
         on_shard: called with each finished shard's record (tests use it to interrupt).
+        curvature_filter: "off" (default: every expert is kept, as NAVSIM does) or "faithful"
+            (reject experts the faithful curvature definition flags; `feax.data.synthetic.scenes`).
 
     Returns:
         The final manifest (also in ``out/manifest.json``); ``out/stats.json`` holds the train
@@ -197,18 +289,28 @@ def generate_dataset(
     bad = [s for s in ref_splits if s not in SPLITS]
     if bad:
         raise ValueError(f"reference_splits: unknown split(s) {bad}; splits are {', '.join(SPLITS)}")
-    config = {"reference_splits": ref_splits, "scene_mix": _mix(), "max_attempts": MAX_ATTEMPTS}
+    if curvature_filter not in CURVATURE_FILTERS:
+        raise ValueError(f"curvature_filter must be one of {CURVATURE_FILTERS}, got {curvature_filter!r}")
+    config = {
+        "reference_splits": ref_splits,
+        "scene_mix": _mix(),
+        "max_attempts": MAX_ATTEMPTS,
+        "curvature_filter": curvature_filter,
+    }
     old = read_manifest(out)
     if old is not None and (
         old.seed != seed
         or old.generator_version != GENERATOR_VERSION
         or old.shard_size != shard_size
         or old.config.get("reference_splits") != ref_splits
+        or old.config.get("curvature_filter", "off") != curvature_filter
     ):
         raise DatasetIntegrityError(
             f"{out}: holds a dataset with seed {old.seed}, generator version {old.generator_version}, shard size "
-            f"{old.shard_size}, reference splits {old.config.get('reference_splits')}; asked for seed {seed}, version "
-            f"{GENERATOR_VERSION}, shard size {shard_size}, reference splits {ref_splits}: use another --out folder or delete this one"
+            f"{old.shard_size}, reference splits {old.config.get('reference_splits')}, curvature filter "
+            f"{old.config.get('curvature_filter', 'off')}; asked for seed {seed}, version {GENERATOR_VERSION}, shard size "
+            f"{shard_size}, reference splits {ref_splits}, curvature filter {curvature_filter}: use another --out folder "
+            "or delete this one"
         )
     man = Manifest(
         GENERATOR,
@@ -228,9 +330,16 @@ def generate_dataset(
                 k = int(Path(e.file).stem.split("-")[-1])
                 want = next((c for s, kk, c in plan if s == split and kk == k), None)
                 p = out / e.file
-                if want == e.count and p.exists() and sha256_file(p) == e.sha256:
+                if want == e.count and p.exists() and e.matches(sha256_file(p)):
                     done[(split, k)] = e
-    todo = [(str(out), seed, s, k, c, shard_size, s in ref_splits) for s, k, c in plan if (s, k) not in done]
+    todo = [
+        (str(out), seed, s, k, c, shard_size, s in ref_splits, curvature_filter)
+        for s, k, c in plan
+        if (s, k) not in done
+    ]
+    # a killed run leaves the temporaries of its atomic writes behind; this run owns the folder
+    for name in (MANIFEST_NAME, STATS_NAME, *(f"{s}/shard-{k:05d}.npz" for s, k, _ in plan)):
+        remove_stale_temporaries(out / name)
 
     def record(split: str, k: int, e: ShardEntry) -> None:
         done[(split, k)] = e
@@ -243,20 +352,34 @@ def generate_dataset(
     man.write(out)
     total = sum(c for _, _, c in plan)
     bar = None
+    # time left from the work done so far on this machine: shards weighted by their estimated
+    # cost (a reference costs ~13 scenes), so the slow evaluation splits do not surprise at the end
+    cost_left = sum(shard_cost(t[4], t[6]) for t in todo)
+    cost_done = 0.0
+    started = time.monotonic()
     if progress:
         bar = tqdm(
             total=total,
             initial=sum(e.count for e in done.values()),
             unit="scene",
             desc=f"feax generate {out.name}",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} scenes [{elapsed}{postfix}]",
             dynamic_ncols=True,
         )
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(todo))) if todo else 1
+    costs = {(t[2], t[3]): shard_cost(t[4], t[6]) for t in todo}
 
     def finish(r: dict) -> None:
+        nonlocal cost_done
         record(r["split"], r["shard"], r["entry"])
+        cost_done += costs.get((r["split"], r["shard"]), 0.0)
         if bar is not None:
             bar.update(r["entry"].count)
+            if cost_done >= cost_left:
+                bar.set_postfix_str("", refresh=False)
+            elif cost_done > 0:
+                rate = cost_done / max(time.monotonic() - started, 1e-6)
+                bar.set_postfix_str(f"about {format_duration((cost_left - cost_done) / rate)} left", refresh=True)
         if on_shard is not None:
             on_shard(r)
 
