@@ -545,8 +545,14 @@ def _assemble(
         else max(0.0, float(m.route.project(pose[:1, :2])[0]) - behind)
     )
     s_end = min(m.route.length, s_start + 220.0)
-    sc = np.linspace(s_start, s_end, int(math.ceil((s_end - s_start) / spacing)) + 1)
-    cl = poses_to_rel_np(m.route.at(sc), origin)
+    n = int(math.ceil((s_end - s_start) / spacing)) + 1
+    cl = poses_to_rel_np(m.route.at(np.linspace(s_start, s_end, n)), origin)
+    # the route's parameter is not exactly Euclidean arc length on offset lanes in curves, so a
+    # 1 m parameter step can be a longer chord; the format allows at most 1 m
+    chord = float(np.linalg.norm(np.diff(cl[:, :2], axis=0), axis=1).max(initial=0.0))
+    if chord > 0.98:
+        n = int(math.ceil((n - 1) * chord / 0.95)) + 1
+        cl = poses_to_rel_np(m.route.at(np.linspace(s_start, s_end, n)), origin)
     agent_idx = np.flatnonzero(agents.keep)
     if len(agent_idx):
         Bk = np.stack(boxes, 1)[:, agent_idx]
