@@ -18,12 +18,27 @@ future as it is stored (float32).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from feax.data.scene import Scene
+from feax.data.synthetic.assemble import _assemble, _check_drivable, _check_expert, _to_t0_frame  # noqa: F401
+from feax.data.synthetic.drafts import (  # noqa: F401  (SceneInfo, Rejected and the filters are this module's surface)
+    CURVATURE_FILTERS,
+    FUTURE_INDICES,
+    HISTORY_INDICES,
+    LAST_CHECK_INDEX,
+    MAP_RADIUS,
+    Rejected,
+    SceneInfo,
+    _Agents,
+    _choose,
+    _Drive,
+    _ego_box,
+    _Frame,
+    _overlap,
+    _StreamPaths,
+)
 from feax.data.synthetic.maps import BUILDERS, MapRanges, SceneMap
 from feax.data.synthetic.traffic import (
     NUM_STEPS,
@@ -38,14 +53,9 @@ from feax.data.synthetic.traffic import (
     simulate_vehicles,
     speed_envelope,
 )
-from feax.geometry.boxes import ego_footprint
-from feax.geometry.curvature import curvature_profile
-from feax.geometry.polygons import points_in_polygons
-from feax.geometry.se2 import boxes_overlap_np, poses_to_rel_np, rotate_np, to_rel_np
-from feax.types import NUM_AGENT_STEPS, PACIFICA, AgentType, PolygonType
+from feax.types import PACIFICA, AgentType
 
 # scene type -> probability (the mix is tuned so the benchmark discriminates; see docs/synthetic.md)
-CURVATURE_FILTERS = ("off", "faithful")  # the generator's curvature rejection; "off" is the default
 SCENE_MIX = {
     "straight": 0.10,
     "curve": 0.16,
@@ -57,58 +67,6 @@ SCENE_MIX = {
     "carpark": 0.14,
     "highway": 0.12,
 }
-LAST_CHECK_INDEX = T0_INDEX + 40  # t = 4.0 s, the end of the expert future
-FUTURE_INDICES = T0_INDEX + 5 * np.arange(1, 9)  # t = 0.5 ... 4.0 s
-HISTORY_INDICES = np.array([0, 5, 10, 15])  # t = -1.5, -1.0, -0.5, 0.0 s
-MAP_RADIUS = 100.0
-
-
-@dataclass
-class SceneInfo:
-    """What the generator knows about a scene (for the report; not stored in the scene file)."""
-
-    kind: str
-    command: int
-    curve_radius: float
-    lead: str
-    tags: dict[str, float] = field(default_factory=dict)
-    expert_10hz: np.ndarray | None = None  # (56, 3) rear-axle poses at t = -1.5 ... 4.0 s, t0 frame
-
-
-class Rejected(Exception):
-    """The expert of a draft scene broke a check; `reason` says which."""
-
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
-
-
-def _ego_box(poses: np.ndarray) -> np.ndarray:
-    """(T, 5) ego boxes (centre x, y, heading, length, width) from rear-axle poses (T, 3)."""
-    c = poses[:, :2] + PACIFICA.rear_axle_to_center * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], -1)
-    return np.concatenate(
-        [c, poses[:, 2:3], np.full((len(poses), 1), PACIFICA.length), np.full((len(poses), 1), PACIFICA.width)], -1
-    )
-
-
-def _overlap(a: np.ndarray, b: np.ndarray, grow_l: float = 0.0, grow_w: float = 0.0) -> np.ndarray:
-    """(T, N) closed-set overlap of boxes a (T, 5) (grown by grow_l / grow_w on each side) and b (T, N, 5)."""
-    out = np.zeros(b.shape[:2], bool)
-    if b.shape[1] == 0:
-        return out
-    # only agents that ever come within reach of the ego need the full test
-    reach = np.hypot(a[:, 3] / 2 + grow_l, a[:, 4] / 2 + grow_w)[:, None] + np.hypot(b[..., 3], b[..., 4]) / 2
-    d2 = (b[..., 0] - a[:, None, 0]) ** 2 + (b[..., 1] - a[:, None, 1]) ** 2
-    cols = np.flatnonzero((d2 <= reach**2).any(0))
-    if len(cols):
-        out[:, cols] = boxes_overlap_np(a[:, None, :], b[:, cols], grow_l, grow_w)
-    return out
-
-
-def _choose(rng: np.random.Generator, options: dict[str, float]) -> str:
-    keys = list(options)
-    p = np.array([options[k] for k in keys], np.float64)
-    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
 
 
 # lead-vehicle situation on the ego's path, per scene type
@@ -269,40 +227,6 @@ def generate_scene(
     frame = _to_t0_frame(d)
     prof = _check_expert(frame, curvature_filter)
     return _assemble(rng, token, log_name, d, agents, frame, prof)
-
-
-@dataclass
-class _Drive:
-    """The simulated world of a draft scene, in the map frame."""
-
-    kind: str
-    lead: str
-    m: SceneMap
-    vehicles: list[Vehicle]
-    vehicle_poses: np.ndarray  # (T, N, 3) vehicle centre poses at 10 Hz
-    peds: list[Pedestrian]
-    ego_run: dict[str, np.ndarray]  # simulate_ego's output: pose (T, 3) rear axle, s, v, a, yaw_rate
-
-
-@dataclass
-class _Agents:
-    """Every object of the scene (T, N, 5) boxes with their type, and which survive the culling."""
-
-    boxes: list[np.ndarray]  # N of (T, 5) centre x, y, heading, length, width
-    types: list[int]
-    movable: list[bool]
-    keep: np.ndarray  # (N,) bool
-
-
-@dataclass
-class _Frame:
-    """The t0 rear-axle frame: its origin in the map frame and the expert and map in it."""
-
-    origin: np.ndarray  # (3,) t0 rear-axle pose in the map frame
-    ego_local: np.ndarray  # (T, 3) expert rear-axle poses, t0 frame
-    polys: list[np.ndarray]  # rings within MAP_RADIUS, t0 frame, float32
-    ptypes: list[int]
-    pids: list[int]
 
 
 def _drive(rng: np.random.Generator, ranges: MapRanges, kind: str | None, lead: str | None) -> _Drive:
@@ -483,177 +407,3 @@ def _agents(rng: np.random.Generator, d: _Drive) -> _Agents:
                 if len(others) and _overlap(B[T0_INDEX:, j], B[T0_INDEX:, others]).any():
                     keep[j] = False
     return _Agents(boxes, types, movable, keep)
-
-
-def _to_t0_frame(d: _Drive) -> _Frame:
-    """Frame: the expert and the map polygons within MAP_RADIUS in the t0 rear-axle frame."""
-    pose = d.ego_run["pose"]
-    origin = np.asarray(pose[T0_INDEX], np.float64)
-    ego_local = poses_to_rel_np(pose, origin)
-    # polygons within the map radius of the ego centre (NAVSIM's +-100 m square)
-    centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
-    polys, ptypes, pids = [], [], []
-    for pt, pid, ring in d.m.polygons:
-        loc = to_rel_np(ring, origin)
-        lo, hi = loc.min(0) - centre, loc.max(0) - centre
-        if (lo > MAP_RADIUS).any() or (hi < -MAP_RADIUS).any():
-            continue
-        polys.append(loc.astype(np.float32))
-        ptypes.append(pt)
-        pids.append(pid)
-    return _Frame(origin, ego_local, polys, ptypes, pids)
-
-
-def _check_expert(frame: _Frame, curvature_filter: str = "off"):
-    """Checks on the expert: footprint on the drivable area at every 10 Hz step up to 4 s and,
-    with curvature_filter "faithful", the 2 Hz future within the adaptive curvature bound;
-    returns the curvature profile."""
-    if curvature_filter not in CURVATURE_FILTERS:
-        raise ValueError(f"curvature_filter must be one of {CURVATURE_FILTERS}, got {curvature_filter!r}")
-    drivable = [p for p, t in zip(frame.polys, frame.ptypes) if t in PolygonType.DRIVABLE]
-    _check_drivable(frame.ego_local[: LAST_CHECK_INDEX + 1], drivable)
-    fut = frame.ego_local[FUTURE_INDICES]
-    # the future as it is stored (float32), through the metric's float64 estimator: a kept
-    # expert never violates when the report measures it
-    prof = curvature_profile(torch.from_numpy(fut.astype(np.float32))[None])
-    if curvature_filter == "faithful" and bool(prof.violation.any()):
-        raise Rejected("curvature")
-    return prof
-
-
-def _assemble(
-    rng: np.random.Generator, token: str, log_name: str, d: _Drive, agents: _Agents, frame: _Frame, prof
-) -> tuple[Scene, SceneInfo]:
-    """Assemble: the scene-format arrays (route lanes, centerline, agents within MAP_RADIUS) and
-    the generator's SceneInfo."""
-    m, ego_run, pose, origin = d.m, d.ego_run, d.ego_run["pose"], frame.origin
-    boxes, types, movable, vehicles = agents.boxes, agents.types, agents.movable, d.vehicles
-    polys, ptypes, pids, ego_local = frame.polys, frame.ptypes, frame.pids, frame.ego_local
-    fut = ego_local[FUTURE_INDICES]
-    centre = PACIFICA.rear_axle_to_center * np.array([1.0, 0.0])
-    kept_ids = set(pid for pid, t in zip(pids, ptypes) if t in PolygonType.LANES)
-    route_lane_ids = np.array([i for i in m.route_lane_ids if i in kept_ids], np.int64)
-    # centerline: the route from 10-100 m behind the ego's history start, sampled as converters
-    # sample it (NAVSIM baselines every 0.2-0.35 m, 0.5 m, CommonRoad densified to 0.85-1 m)
-    assert m.route is not None
-    u = rng.random()
-    spacing = float(rng.uniform(0.2, 0.35)) if u < 0.35 else (0.5 if u < 0.7 else float(rng.uniform(0.85, 1.0)))
-    behind = float(rng.uniform(10.0, 100.0))
-    s_start = (
-        max(0.0, ego_run["s"][0] - behind)
-        if m.ego_path is m.route
-        else max(0.0, float(m.route.project(pose[:1, :2])[0]) - behind)
-    )
-    s_end = min(m.route.length, s_start + 220.0)
-    n = int(math.ceil((s_end - s_start) / spacing)) + 1
-    cl = poses_to_rel_np(m.route.at(np.linspace(s_start, s_end, n)), origin)
-    # the route's parameter is not exactly Euclidean arc length on offset lanes in curves, so a
-    # 1 m parameter step can be a longer chord; the format allows at most 1 m
-    chord = float(np.linalg.norm(np.diff(cl[:, :2], axis=0), axis=1).max(initial=0.0))
-    if chord > 0.98:
-        n = int(math.ceil((n - 1) * chord / 0.95)) + 1
-        cl = poses_to_rel_np(m.route.at(np.linspace(s_start, s_end, n)), origin)
-    agent_idx = np.flatnonzero(agents.keep)
-    if len(agent_idx):
-        Bk = np.stack(boxes, 1)[:, agent_idx]
-        Bl = Bk.copy()
-        Bl[..., :3] = poses_to_rel_np(Bk[..., :3], origin)
-        dist = np.linalg.norm(Bl[T0_INDEX, :, :2] - centre, axis=-1)
-        near_idx = np.flatnonzero(dist < MAP_RADIUS)
-        Bl = Bl[:, near_idx]
-        agent_idx = agent_idx[near_idx]
-    else:
-        Bl = np.zeros((NUM_STEPS, 0, 5))
-    agent_boxes = Bl[T0_INDEX : T0_INDEX + NUM_AGENT_STEPS].astype(np.float32)
-    vel_world = (
-        np.gradient(np.stack(boxes, 1)[:, agent_idx, :2], 0.1, axis=0)[T0_INDEX] if len(agent_idx) else np.zeros((0, 2))
-    )
-    # + 0.0: no negative zeros, so the shards keep their bytes across numpy versions
-    agent_vel = (rotate_np(vel_world, -float(origin[2])) + 0.0).astype(np.float32)
-    a_types = np.array([types[i] for i in agent_idx], np.int8)
-    static = np.isin(a_types, AgentType.STATIC) | np.array(
-        [
-            not movable[i]
-            and (i >= len(vehicles) or vehicles[i].behaviour == "stopped")
-            and types[i] != AgentType.PEDESTRIAN
-            for i in agent_idx
-        ],
-        bool,
-    )
-    agent_vel[static] = 0.0
-    ids = (
-        (rng.choice(999_999, size=len(agent_idx), replace=False) + 1).astype(np.int64)
-        if len(agent_idx)
-        else np.zeros(0, np.int64)
-    )
-    v_t0 = float(ego_run["v"][T0_INDEX])
-    a_t0 = float(ego_run["a"][T0_INDEX])
-    offsets = np.cumsum([0] + [len(p) for p in polys]).astype(np.int64)
-    cmd = np.zeros(4, np.float32)
-    cmd[m.command] = 1.0
-    scene = Scene(
-        token=token,
-        log_name=log_name,
-        ego_history=ego_local[HISTORY_INDICES].astype(np.float32),
-        ego_velocity=np.array([v_t0, 0.0], np.float32),
-        ego_acceleration=np.array([a_t0, v_t0 * float(ego_run["yaw_rate"][T0_INDEX])], np.float32),
-        driving_command=cmd,
-        expert_future=fut.astype(np.float32),
-        polygon_vertices=np.concatenate(polys).astype(np.float32),
-        polygon_offsets=offsets,
-        polygon_types=np.array(ptypes, np.int8),
-        polygon_ids=np.array(pids, np.int64),
-        route_lane_ids=route_lane_ids,
-        centerline=cl.astype(np.float32),
-        agent_boxes=agent_boxes,
-        agent_valid=np.ones(agent_boxes.shape[:2], bool),
-        agent_types=a_types,
-        agent_velocity=agent_vel.reshape(-1, 2),
-        agent_ids=ids,
-        # real maps often lack the limit (NaN; PDM-Closed then assumes 15 m/s, as navsim does):
-        # some roads here lack it too, never car parks or junctions, where 15 m/s is far too fast
-        speed_limit=float("nan")
-        if d.kind in ("straight", "curve", "highway") and rng.random() < 0.15
-        else float(m.speed_limit),
-    )
-    scene.ego_history[-1] = 0.0  # exactly (0, 0, 0) at t0
-    info = SceneInfo(
-        kind=d.kind,
-        command=m.command,
-        curve_radius=float(m.curve_radius),
-        lead=d.lead,
-        tags=dict(m.tags),
-        expert_10hz=ego_local[: LAST_CHECK_INDEX + 1].copy(),
-    )
-    info.tags["v_t0"] = v_t0
-    info.tags["min_future_speed"] = float(ego_run["v"][T0_INDEX : LAST_CHECK_INDEX + 1].min())
-    info.tags["min_future_accel"] = float(ego_run["a"][T0_INDEX:LAST_CHECK_INDEX].min())
-    info.tags["max_kappa_2hz"] = float(prof.max_abs_kappa.max())
-    info.tags["path_length"] = float(ego_run["s"][LAST_CHECK_INDEX] - ego_run["s"][T0_INDEX])
-    info.tags["num_agents"] = float(len(agent_idx))
-    return scene, info
-
-
-class _StreamPaths:
-    """paths[k] = m.streams[k].path, built only for the streams that carry vehicles."""
-
-    def __init__(self, m: SceneMap) -> None:
-        self.m = m
-
-    def __getitem__(self, k: int):
-        return self.m.streams[int(k)].path
-
-
-def _check_drivable(poses: np.ndarray, drivable: list[np.ndarray]) -> None:
-    """Raise Rejected("drivable") unless every footprint corner is inside some drivable polygon."""
-    if not drivable:
-        raise Rejected("drivable")
-    V = max(len(p) for p in drivable)
-    P = np.zeros((1, len(drivable), V, 2), np.float32)
-    for i, p in enumerate(drivable):
-        P[0, i, : len(p)] = p
-        P[0, i, len(p) :] = p[0]
-    corners = ego_footprint(torch.from_numpy(poses.astype(np.float32))).reshape(1, -1, 2)
-    inside = points_in_polygons(corners, torch.from_numpy(P)).any(-1)
-    if not bool(inside.all()):
-        raise Rejected("drivable")
