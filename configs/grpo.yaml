@@ -15,7 +15,6 @@ trainer:
   limit_train_batches: 150      # CPU budget (150 x 8 scenes x G = 8 chains); null for the full epoch
   log_every_n_steps: 5
   num_sanity_val_steps: 0       # no validation pass before training (it would sample with guidance: slow on a CPU)
-  inference_mode: false         # drivable-area guidance differentiates inside evaluation (no_grad is fine, inference mode is not)
   # no gradient_clip_val here: GRPO optimises manually (model.init_args.gradient_clip_val)
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger

@@ -28,11 +28,8 @@ from feax.data.synthetic.generate import (
     DEFAULT_REFERENCE_SPLITS,
     GENERATOR,
     GENERATOR_VERSION,
-    REFERENCE_CPU_S,
-    SCENE_CPU_S,
-    estimate_generation,
-    format_duration,
     generate_dataset,
+    generation_plan,
 )
 from feax.data.synthetic.manifest import (
     DatasetIntegrityError,
@@ -348,34 +345,8 @@ class SceneDataModule(pl.LightningDataModule):
     def generation_plan(self, reference_splits: Sequence[str]) -> str:
         """What `prepare_data` is about to generate, where, about how long it takes and how to skip
         it: printed before a first run generates the default dataset."""
-        sizes = {k: v for k, v in self.sizes.items() if v > 0}
-        man = read_manifest(self.root)
-        done = {s: sum(e.count for e in es) for s, es in man.shards.items()} if man is not None else {}
-        todo = {k: max(0, v - done.get(k, 0)) for k, v in sizes.items()}
-        est = estimate_generation(todo, self.shard_size, reference_splits)
-        split_text = ", ".join(f"{k} {v:,}" for k, v in sizes.items())
-        refs = [r for r in reference_splits if r in sizes]
-        ref_text = (
-            f", with PDM-Closed references for the {sum(sizes[r] for r in refs):,} {'/'.join(refs)} scenes"
-            if refs
-            else ""
-        )
-        head = (
-            f"feax: finishing the interrupted generation of the synthetic benchmark in {self.root} "
-            f"({sum(done.values()):,} scenes are there)"
-            if done
-            else f"feax: no dataset in {self.root} yet: generating the synthetic benchmark there first"
-        )
-        return "\n".join(
-            [
-                head + " (a one-time cost: later runs and the GRPO stage reuse it)",
-                f"feax:   {sum(sizes.values()):,} scenes ({split_text}){ref_text}, seed {self.seed}",
-                f"feax:   about {format_duration(est.wall_s)} with {est.workers} worker process"
-                f"{'es' if est.workers > 1 else ''} on idle cores, longer on a busy machine "
-                f"(~{est.cpu_s:,.0f} CPU-s at the measured {SCENE_CPU_S} s per scene and {REFERENCE_CPU_S} s per reference)",
-                "feax:   to use a dataset you already have instead: --data.init_args.root=PATH (or FEAX_DATA=PATH); "
-                "an interrupted generation resumes where it stopped",
-            ]
+        return generation_plan(
+            self.root, {k: v for k, v in self.sizes.items() if v > 0}, self.seed, self.shard_size, reference_splits
         )
 
     def _compute_stats(self) -> dict[str, list[float]]:

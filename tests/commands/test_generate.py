@@ -134,3 +134,16 @@ def test_generate_into_a_folder_with_another_curvature_filter_fails_cleanly(tmp_
     assert main(args) == 0
     assert main(args + ["--curvature-filter", "faithful"]) == 1
     assert "curvature filter off" in capsys.readouterr().out
+
+
+def test_generate_prints_its_plan_before_a_new_generation_only(tmp_path, capsys):
+    args = ["generate", "--out", str(tmp_path / "d"), "--train", "4", "--val", "0", "--test", "2", "--test-hard", "0"]
+    args += ["--workers", "1", "--no-progress"]
+    assert main(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"feax: generating the synthetic benchmark in {tmp_path / 'd'}")
+    # the sizes and the reference count from the arguments, the estimate from the measured rates
+    assert lines[1] == "feax:   6 scenes (train 4, test 2), with PDM-Closed references for the 2 test scenes, seed 0"
+    assert lines[2].startswith("feax:   about ") and "CPU-s at the measured" in lines[2]
+    assert main(args) == 0  # finished: read only, no plan
+    assert not any(line.startswith("feax:") for line in capsys.readouterr().out.splitlines())

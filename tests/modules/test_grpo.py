@@ -332,7 +332,7 @@ def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch,
 
     def table(config, ckpt):
         capsys.readouterr()
-        # guidance differentiates during evaluation: no inference mode (grpo.yaml sets this itself)
+        # Lightning's default inference mode: the planner's guided loop leaves it by itself
         assert (
             main(
                 [
@@ -341,7 +341,6 @@ def test_feax_test_on_a_grpo_checkpoint_prints_the_il_table(il_run, monkeypatch,
                     str(CONFIGS / config),
                     *_cli_data_args(dataset),
                     f"--ckpt_path={ckpt}",
-                    "--trainer.inference_mode=false",
                 ]
             )
             == 0

@@ -124,6 +124,54 @@ def format_duration(seconds: float) -> str:
     return f"{minutes // 60} h {minutes % 60:02d} min"
 
 
+def generation_plan(
+    root: str | os.PathLike,
+    sizes: dict[str, int],
+    seed: int,
+    shard_size: int = 250,
+    reference_splits: Sequence[str] = DEFAULT_REFERENCE_SPLITS,
+    workers: int | None = None,
+    skip_hint: bool = True,
+) -> str:
+    """The lines printed before a generation starts: what it makes (or finishes) in `root`, about
+    how long it takes on this machine, and (`skip_hint`) how a training run skips it."""
+    root = Path(root)
+    sizes = {k: v for k, v in sizes.items() if v > 0}
+    man = read_manifest(root)
+    done = {s: sum(e.count for e in es) for s, es in man.shards.items()} if man is not None else {}
+    todo = {k: max(0, v - done.get(k, 0)) for k, v in sizes.items()}
+    refs = [r for r in reference_splits if r in sizes]
+    est = estimate_generation(todo, shard_size, refs, workers)
+    split_text = ", ".join(f"{k} {v:,}" for k, v in sizes.items())
+    ref_text = (
+        f", with PDM-Closed references for the {sum(sizes[r] for r in refs):,} {'/'.join(refs)} scenes" if refs else ""
+    )
+    if done:
+        head = (
+            f"feax: finishing the interrupted generation of the synthetic benchmark in {root} "
+            f"({sum(done.values()):,} scenes are there)"
+        )
+    elif skip_hint:  # a training run that found no data
+        head = f"feax: no dataset in {root} yet: generating the synthetic benchmark there first"
+    else:
+        head = f"feax: generating the synthetic benchmark in {root}"
+    lines = [
+        head + " (a one-time cost: later runs and the GRPO stage reuse it)",
+        f"feax:   {sum(sizes.values()):,} scenes ({split_text}){ref_text}, seed {seed}",
+        f"feax:   about {format_duration(est.wall_s)} with {est.workers} worker process"
+        f"{'es' if est.workers > 1 else ''} on idle cores, longer on a busy machine "
+        f"(~{est.cpu_s:,.0f} CPU-s at the measured {SCENE_CPU_S} s per scene and {REFERENCE_CPU_S} s per reference)",
+    ]
+    if skip_hint:
+        lines.append(
+            "feax:   to use a dataset you already have instead: --data.init_args.root=PATH (or FEAX_DATA=PATH); "
+            "an interrupted generation resumes where it stopped"
+        )
+    else:
+        lines.append("feax:   an interrupted generation resumes where it stopped (the same command again)")
+    return "\n".join(lines)
+
+
 def _split_code(split: str) -> int:
     return zlib.crc32(split.encode()) & 0x7FFFFFFF
 
