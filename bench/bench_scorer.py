@@ -73,12 +73,12 @@ def dense_scene(rng: np.random.Generator, token: str) -> Scene:
     route = []
     # arterial along x: 3 lanes each way, y in [-3 lane_w - lane_w/2 ... 3 lane_w - lane_w/2]; ego in lane 0
     ylo, yhi = -3.5 * lane_w, 2.5 * lane_w
-    for xs in range(-100, 100, 25):
-        if -15 <= xs < 10:
-            continue  # intersection
-        add(_strip(xs, xs + 25, ylo, yhi), PolygonType.ROADBLOCK)
+    # road pieces up to the intersection's edges at x = -15 and x = 10 (no gap the ego drives into)
+    pieces = [(-100, -75), (-75, -50), (-50, -25), (-25, -15), (10, 25), (25, 50), (50, 75), (75, 100)]
+    for x0, x1 in pieces:
+        add(_strip(x0, x1, ylo, yhi), PolygonType.ROADBLOCK)
         for k in range(6):
-            lid = add(_strip(xs, xs + 25, ylo + k * lane_w, ylo + (k + 1) * lane_w), PolygonType.LANE)
+            lid = add(_strip(x0, x1, ylo + k * lane_w, ylo + (k + 1) * lane_w), PolygonType.LANE)
             if k == 3:
                 route.append(lid)
     # crossing road along y: 2 lanes each way
