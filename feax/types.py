@@ -10,6 +10,11 @@ Shape letters used across feax (each means one thing everywhere):
     L  centerline vertices     S  scene tokens (encoder output)
     C  channels / widths       M  flattened rows of a local computation (named where used)
 
+The one exception is the public file format's own notation: `shared/specs/scene-format.md`
+writes the scenes of a shard or proposals file as S (``trajectories`` (S, G, 8, 3)), and the
+readers, writers and their error messages quote the format page as written; no tensor inside a
+model uses S for anything but scene tokens.
+
 All geometry is in the t0 ego rear-axle frame: metres, radians, seconds.
 """
 
