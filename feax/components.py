@@ -5,4 +5,5 @@ import feax.encoders
 import feax.guidance
 import feax.regularisers
 import feax.rewards
-import feax.samplers  # noqa: F401
+import feax.samplers
+import feax.selectors  # noqa: F401

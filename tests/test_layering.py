@@ -49,6 +49,7 @@ LAYERS: list[tuple[str, int]] = [
     ("feax.guidance", 60),
     ("feax.regularisers", 60),
     ("feax.rewards", 60),
+    ("feax.selectors", 60),
     ("feax.planner", 70),
     ("feax.grpo", 70),
     ("feax.modules", 80),

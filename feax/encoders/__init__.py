@@ -4,6 +4,7 @@ from feax.encoders.base import ENCODERS, SceneEncoder
 from feax.encoders.bev import BEVRasterEncoder
 from feax.encoders.cached import CachedFeatureEncoder
 from feax.encoders.ego import EGO_DIM, EgoStatusEncoder, ego_status_features
+from feax.encoders.vector import VectorSceneEncoder
 
 __all__ = [
     "SceneEncoder",
@@ -11,6 +12,7 @@ __all__ = [
     "BEVRasterEncoder",
     "CachedFeatureEncoder",
     "EgoStatusEncoder",
+    "VectorSceneEncoder",
     "ego_status_features",
     "EGO_DIM",
 ]

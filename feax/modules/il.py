@@ -29,6 +29,7 @@ from feax.metrics.violations import (
 )
 from feax.planner import DiffusionPlanner
 from feax.scoring.pdm import PDMResult
+from feax.selectors.base import Selector, select_best
 from feax.types import SceneBatch
 
 try:  # the context variable LightningCLI sets while it instantiates the model (private to Lightning)
@@ -68,6 +69,9 @@ class ILModule(pl.LightningModule):
             the authors' evaluation: 1e-4, normalised units).
         eval_noise_clip: clip of the stochastic evaluation noise, in standard deviations (None:
             the sampler's own; the authors' evaluation: 1).
+        selector: candidate selection at evaluation (e.g. `ForecastPDMSelector`): the
+            `eval_num_samples` samples of a scene are ranked by it and the best is scored
+            (and comes first in the plans handed to callbacks); None scores the first sample.
         log_metrics_every: log training losses every this many steps (Lightning's `log_every_n_steps` still applies).
     """
 
@@ -86,6 +90,7 @@ class ILModule(pl.LightningModule):
         eval_eta: float | None = None,
         eval_sigma_min: float | None = None,
         eval_noise_clip: float | None = None,
+        selector: Selector | None = None,
     ) -> None:
         super().__init__()
         # Under LightningCLI the hyperparameters are the parsed config (planner included, as
@@ -112,6 +117,7 @@ class ILModule(pl.LightningModule):
         self.eval_eta = eval_eta
         self.eval_sigma_min = eval_sigma_min
         self.eval_noise_clip = eval_noise_clip
+        self.selector = selector
         self.val_metrics = self._make_metrics("val/")
         self.test_metrics = self._make_metrics("test/")
         # mean cost of each guidance operator on the final plans: shows what every operator
@@ -189,7 +195,7 @@ class ILModule(pl.LightningModule):
 
     # ------------------------------------------------------------------------------ evaluation
     def plan(self, batch: SceneBatch, num_samples: int | None = None) -> Tensor:
-        """(B, G, H, 3) evaluation samples in metres, from per-token seeded noise."""
+        """(B, G, H, 3) evaluation samples in metres, from per-token seeded noise (best first under a selector)."""
         planner = self.eval_planner
         G = num_samples or self.eval_num_samples
         steps: Tensor | None = None
@@ -197,7 +203,7 @@ class ILModule(pl.LightningModule):
             noise, steps = planner.chain_noise(batch, G, self.eval_seed)
         else:
             noise = planner.initial_noise(batch, G, self.eval_seed)
-        return planner.sample(
+        traj = planner.sample(
             batch,
             G,
             noise=noise,
@@ -207,6 +213,9 @@ class ILModule(pl.LightningModule):
             sigma_min=self.eval_sigma_min,
             noise_clip=self.eval_noise_clip,
         )
+        if self.selector is not None and G > 1:
+            traj = select_best(traj, self.selector(traj, batch))
+        return traj
 
     def evaluation_protocol(self) -> dict[str, Any]:
         """How evaluation samples: {"name", "eta", "sigma_min", "noise_clip", "seed", "guidance"}.

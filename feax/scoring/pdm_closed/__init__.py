@@ -41,6 +41,14 @@ its STR-tree order; NaN poses (navsim's zero-speed-limit stand-still case, 0 / 0
 """
 
 from feax.scoring.pdm_closed.constants import *  # noqa: F403  (the constants are part of the public surface)
+from feax.scoring.pdm_closed.forecast import candidate_pdms, constant_velocity_forecast
 from feax.scoring.pdm_closed.planner import PDMClosedOutput, batch_to_scenes, pdm_closed, pdm_closed_trajectory
 
-__all__ = ["PDMClosedOutput", "batch_to_scenes", "pdm_closed", "pdm_closed_trajectory"]
+__all__ = [
+    "PDMClosedOutput",
+    "batch_to_scenes",
+    "candidate_pdms",
+    "constant_velocity_forecast",
+    "pdm_closed",
+    "pdm_closed_trajectory",
+]

@@ -32,6 +32,7 @@ from feax.scoring.pdm_closed.constants import (
     NUM_TRAJECTORY_STEPS,
     RAC,
 )
+from feax.scoring.pdm_closed.forecast import _forecast_batch, _Forecasts, candidate_pdms
 from feax.scoring.pdm_closed.geometry import (
     _box_box_distance,
     _corridor_hits,
@@ -44,8 +45,7 @@ from feax.scoring.pdm_closed.prepare import (
     _ScenePrep,
 )
 from feax.scoring.simulator import initial_states, simulate
-from feax.scoring.subscores import aggregate, normalise_progress, score_states
-from feax.types import NUM_AGENT_STEPS, AgentType, SceneBatch
+from feax.types import AgentType, SceneBatch
 
 
 # --------------------------------------------------------------------------------------------
@@ -74,13 +74,12 @@ class PDMClosedOutput:
     speed: Tensor
 
 
-class _Batch:
-    """Padded tensors of B prepared scenes."""
+class _Batch(_Forecasts):
+    """Padded tensors of B prepared scenes (the forecast objects (B, N) as `_Forecasts`)."""
 
     def __init__(self, preps: Sequence[_ScenePrep]) -> None:
-        B = len(preps)
+        super().__init__([(p.boxes0, p.dxy, p.types, p.speed, p.collided) for p in preps])
         t = torch.from_numpy
-        self.B = B
         self.paths = (
             t(_pad([p.paths.transpose(1, 0, 2) for p in preps], (NUM_PATHS, 3), edge=True))
             .permute(0, 2, 1, 3)
@@ -94,14 +93,6 @@ class _Batch:
         self.s_start = t(np.stack([p.s_start for p in preps]))  # (B, 3)
         self.targets = t(np.stack([p.targets for p in preps]))  # (B, 5)
         self.v0 = torch.tensor([p.v0 for p in preps], dtype=torch.float64)
-        # forecast objects (B, N)
-        self.N = max([len(p.types) for p in preps] + [0])
-        self.boxes0 = t(_pad([p.boxes0 for p in preps], (5,)))
-        self.dxy = t(_pad([p.dxy for p in preps], (2,)))
-        self.types = t(_pad([p.types for p in preps], (), fill=-1, dtype=np.int64))
-        self.speed = t(_pad([p.speed for p in preps], ()))
-        self.collided = t(_pad([p.collided for p in preps], (), dtype=bool))
-        self.mask = self.types >= 0
         corr = [c for p in preps for c in p.corridors]  # B * 3
         self.corr = t(_pad(corr, (2,), edge=True))  # (B * 3, K, 2)
         self.corr_n = torch.tensor([len(c) for c in corr], dtype=torch.long)
@@ -282,29 +273,6 @@ def _path_poses(bt: _Batch, path_idx: Tensor, progress: Tensor) -> Tensor:
     return _interp(rows, states, n, progress.reshape(B * P, L * T)).reshape(B, P, L, T, 3)
 
 
-def _forecast_batch(batch: SceneBatch, bt: _Batch) -> SceneBatch:
-    """The scenes with their agents replaced by the forecast (what the proposals are scored on)."""
-    B, N = bt.B, bt.N
-    step_map = torch.arange(NUM_AGENT_STEPS) // FORECAST_HOLD
-    dt = (step_map * FORECAST_HOLD).double() * DT
-    boxes = bt.boxes0[:, None].repeat(1, NUM_AGENT_STEPS, 1, 1)  # (B, 51, N, 5)
-    boxes[..., 0] = boxes[..., 0] + dt[None, :, None] * bt.dxy[:, None, :, 0]
-    boxes[..., 1] = boxes[..., 1] + dt[None, :, None] * bt.dxy[:, None, :, 1]
-    valid = (
-        (bt.mask & ~bt.collided)[:, None].expand(B, NUM_AGENT_STEPS, N).clone()
-    )  # the collided set is ignored throughout
-    vel = torch.zeros(B, N, 2, dtype=torch.float64)
-    vel[..., 0] = bt.speed
-    return batch.replace(
-        agent_boxes=boxes,
-        agent_valid=valid,
-        agent_types=bt.types.clone(),
-        agent_velocity=vel,
-        agent_ids=torch.zeros(B, N, dtype=torch.long),
-        agent_mask=bt.mask.clone(),
-    )
-
-
 def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> PDMClosedOutput:
     """PDM-Closed of many scenes at once (the implementation behind `pdm_closed_trajectory`).
 
@@ -354,11 +322,7 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
     states = simulate(s0, poses.reshape(B * NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)).reshape(
         B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, -1
     )
-    m = score_states(fb, states)
-    mult = m["nc"] * m["dac"]
-    best = (m["progress_m"] * mult).amax(1, keepdim=True)
-    ep = normalise_progress(m["progress_m"], mult, best, torch.ones_like(best))
-    pdms = aggregate(m["nc"], m["dac"], m["ddc"], m["ttc"], ep, m["comfort"])
+    pdms = candidate_pdms(fb, states)
     choice = pdms.argmax(1)  # first index on ties
     # the chosen proposal alone to 5 s, with a fresh lead buffer at every refresh
     cp, cl = choice // NUM_SPEEDS, choice % NUM_SPEEDS
