@@ -68,7 +68,7 @@ def test_unknown_name_lists_registered():
 
 def test_all_kinds_exist():
     kinds = set(registries())
-    assert {"denoisers", "encoders", "samplers", "guidance", "regularisers", "rewards"} <= kinds
+    assert {"denoisers", "encoders", "samplers", "guidance", "regularisers", "rewards", "selectors"} <= kinds
     assert get_registry("guidance") is GUIDANCE
     with pytest.raises(RegistryError, match="unknown component kind"):
         get_registry("spaceships")

@@ -32,6 +32,7 @@ _ARG_TO_KIND = {
     "sampler_name": "samplers",
     "encoder_name": "encoders",
     "denoiser_name": "denoisers",
+    "selector_name": "selectors",
 }
 
 

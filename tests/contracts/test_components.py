@@ -23,7 +23,9 @@ def _resolve_short_name(kind: str, name: str, settings: dict):
     assert type(obj) is reg.get(name)
 
 
-@pytest.mark.parametrize("kind", ["denoisers", "encoders", "samplers", "guidance", "regularisers", "rewards"])
+@pytest.mark.parametrize(
+    "kind", ["denoisers", "encoders", "samplers", "guidance", "regularisers", "rewards", "selectors"]
+)
 def test_every_component_resolves_by_short_name(kind, settings):
     for name in registries()[kind].list():
         _resolve_short_name(kind, name, settings)

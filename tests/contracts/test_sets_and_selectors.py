@@ -6,8 +6,8 @@ set they are equal), and the output is deterministic. Selectors: (B, G) finite s
 deterministic, invariant to agent order, blind to the logged future, and resolvable by short
 class name like every other kind.
 """
+
 import numpy as np
-import pytest
 import torch
 from jsonargparse import ArgumentParser
 
@@ -19,14 +19,15 @@ from feax.types import AgentType
 
 from .conftest import BEV_CHANNELS, FEATURE_SHAPE
 
-RASTER = RasterConfig(x_min=-16.0, x_max=47.0, y_min=-31.5, y_max=31.5, resolution_m=1.0, channels=["drivable", "lane_boundaries", "agents", "ego"])
+RASTER = RasterConfig(
+    x_min=-16.0,
+    x_max=47.0,
+    y_min=-31.5,
+    y_max=31.5,
+    resolution_m=1.0,
+    channels=["drivable", "lane_boundaries", "agents", "ego"],
+)
 assert len(RASTER.channels) == BEV_CHANNELS
-
-
-def pytest_generate_tests(metafunc):
-    if "selector_name" in metafunc.fixturenames:
-        names = registries()["selectors"].list()
-        metafunc.parametrize("selector_name", names, ids=names)
 
 
 def _scene(token, agents, num_lanes=2):
@@ -49,7 +50,11 @@ def _batch(scenes):
     for s in scenes:
         g = torch.Generator().manual_seed(sum(map(ord, s.token)))
         n = FEATURE_SHAPE[0] - (s.num_agents % 3)  # ragged feature counts, padded below
-        feats.append(torch.cat([torch.randn(n, FEATURE_SHAPE[1], generator=g), torch.zeros(FEATURE_SHAPE[0] - n, FEATURE_SHAPE[1])]))
+        feats.append(
+            torch.cat(
+                [torch.randn(n, FEATURE_SHAPE[1], generator=g), torch.zeros(FEATURE_SHAPE[0] - n, FEATURE_SHAPE[1])]
+            )
+        )
         masks.append(torch.arange(FEATURE_SHAPE[0]) < n)
     b.extras["features"] = torch.stack(feats)
     b.extras["features_mask"] = torch.stack(masks)
@@ -65,7 +70,9 @@ def _real_tokens(enc, batch, i):
 
 def _as_set(tokens):
     """Rows sorted by a fixed random projection: equal as multisets <=> equal after sorting."""
-    key = tokens.double() @ torch.randn(tokens.shape[-1], generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    key = tokens.double() @ torch.randn(
+        tokens.shape[-1], generator=torch.Generator().manual_seed(7), dtype=torch.float64
+    )
     return tokens[torch.argsort(key)]
 
 
@@ -93,7 +100,10 @@ def test_encoder_agent_permutation_changes_nothing(encoder_name, build):
 # ------------------------------------------------------------------------------- selectors
 def _plans():
     t = torch.arange(1, 9, dtype=torch.float32) * 0.5
-    plans = [torch.stack([v * t, d * t**2, torch.atan(2 * d * t / max(v, 0.1))], -1) for v, d in ((6.0, 0.0), (3.0, 0.0), (8.0, 0.15), (6.0, -0.1))]
+    plans = [
+        torch.stack([v * t, d * t**2, torch.atan(2 * d * t / max(v, 0.1))], -1)
+        for v, d in ((6.0, 0.0), (3.0, 0.0), (8.0, 0.15), (6.0, -0.1))
+    ]
     return torch.stack(plans)[None].repeat(2, 1, 1, 1)  # (B=2, G=4, 8, 3)
 
 
@@ -113,15 +123,6 @@ def test_selector_contract(selector_name, build):
     fb.agent_boxes[:, 1:, :, :2] += 7.0
     fb.expert_future += 2.0
     torch.testing.assert_close(sel(plans, fb), scores)
-
-
-def test_selector_resolves_by_short_name(selector_name, settings):
-    reg = registries()["selectors"]
-    parser = ArgumentParser(exit_on_error=False)
-    parser.add_argument("--component", type=reg.base)
-    cfg = parser.parse_args(["--component", selector_name] + [f"--component.{k}={v}" for k, v in settings.get(selector_name, {}).items()])
-    obj = parser.instantiate(cfg).component
-    assert type(obj) is reg.get(selector_name)
 
 
 def test_every_selector_resolves_in_the_il_module_config():

@@ -1,4 +1,5 @@
 """ForecastPDMSelector: ranks candidates by PDMS against a constant-velocity forecast (hand-built scenes)."""
+
 import numpy as np
 import pytest
 import torch
@@ -88,4 +89,6 @@ def test_errors_and_registration():
 def test_select_best_is_stable_on_ties():
     traj = torch.arange(3 * 8 * 3, dtype=torch.float32).reshape(1, 3, 8, 3)
     out = select_best(traj, torch.tensor([[0.5, 0.9, 0.9]]))
-    assert torch.equal(out[0, 0], traj[0, 1]) and torch.equal(out[0, 1], traj[0, 2]) and torch.equal(out[0, 2], traj[0, 0])
+    assert (
+        torch.equal(out[0, 0], traj[0, 1]) and torch.equal(out[0, 1], traj[0, 2]) and torch.equal(out[0, 2], traj[0, 0])
+    )
