@@ -82,3 +82,12 @@ def test_bench_read(run_bench):
     out = run_bench("bench_read", "--tiny", "--before", "HEAD")
     assert "2 file(s), 6 scenes" in out and "read_scenes at HEAD" in out
     assert re.search(r"after / before: [\d.]+", out)
+
+
+def test_bench_encoders(run_bench):
+    out = run_bench("bench_encoders", "--tiny")
+    assert re.search(r"metric\s+raster\s+vector\s+raster\+vector", out)
+    assert re.search(r"train_step_ms\s+[\d.]+ \(\s*1\.00x\)\s+[\d.]+ \(\s*[\d.]+x\)", out)
+    # the vector encoder needs no raster: nothing to featurise outside its forward
+    assert re.search(r"featurise_ms_per_batch\s+[\d.]+ \(\s*1\.00x\)\s+0\.00 ", out)
+    assert re.search(r"select_G2_ms_per_scene\s+[\d.]+", out)
