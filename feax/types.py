@@ -104,6 +104,8 @@ class SceneBatch:
 
     Attributes (shapes; float tensors are float32):
         tokens: list of B scene tokens.
+        log_names: list of B source log / generator ids (the scene file's `log_name`; the
+            synthetic generator writes ``feax.data.synthetic-v<N>:<scene type>``).
         ego_history: (B, 4, 3) poses at t = -1.5 .. 0 s.
         ego_velocity: (B, 2) body-frame velocity at t0, m/s.
         ego_acceleration: (B, 2) body-frame acceleration at t0, m/s^2.
@@ -129,6 +131,7 @@ class SceneBatch:
     """
 
     tokens: list[str]
+    log_names: list[str]
     ego_history: Tensor
     ego_velocity: Tensor
     ego_acceleration: Tensor

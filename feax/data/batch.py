@@ -91,6 +91,7 @@ def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarra
             extra_t[key] = t(np.stack([np.asarray(e[key]) for e in extras]))
     return SceneBatch(
         tokens=[s.token for s in scenes],
+        log_names=[s.log_name for s in scenes],
         ego_history=t(np.stack([s.ego_history for s in scenes]).astype(np.float32)),
         ego_velocity=t(np.stack([s.ego_velocity for s in scenes]).astype(np.float32)),
         ego_acceleration=t(np.stack([s.ego_acceleration for s in scenes]).astype(np.float32)),
@@ -146,6 +147,7 @@ def uncollate(batch: SceneBatch) -> list[Scene]:
         scenes.append(
             Scene(
                 token=batch.tokens[b],
+                log_name=batch.log_names[b],
                 ego_history=np_(batch.ego_history[b]),
                 ego_velocity=np_(batch.ego_velocity[b]),
                 ego_acceleration=np_(batch.ego_acceleration[b]),

@@ -6,12 +6,13 @@ What a run writes (``ResultsWriter``, or :func:`write_run` from Python):
   scorer, the plan's drivable-area flag (exact polygon test of the 8 planned footprints), its
   faithful and physical curvature flags and the expert's (the shared float64 estimator; see
   `feax.metrics.functional`), the t0 speed and its bucket, the expert's path length and the
-  feasibility bucket (standstill / 0-2 m/s / >= 2 m/s), and the failure cause of a score-zero
-  scene.
+  feasibility bucket (standstill / 0-2 m/s / >= 2 m/s), the failure cause of a score-zero
+  scene and the scene type (from the generator's ``log_name``; "unknown" without one).
 - ``summary.json`` / ``summary.md``: the evaluation protocol, the main table (NC, DAC, TTC, C,
   EP, PDMS), violation rates, the four feasibility numbers per bucket (faithful, physical,
-  expert, drivable area) and the failure-cause distribution of score-zero scenes (paper Tables
-  1-3), every number recomputable from ``results.csv``.
+  expert, drivable area), the failure-cause distribution of score-zero scenes (paper Tables
+  1-3) and, per scene type, the score-zero scenes by cause (`feax.evaluation.scene_types`),
+  every number recomputable from ``results.csv``.
 - ``plans.npz``: the plans as a proposals file (``tokens`` (S,), ``trajectories`` (S, 1, 8, 3)),
   which ``feax score``, ``feax feasibility`` and ``feax render`` read.
 - ``figures/``: BEV renders of the worst scenes and the plots (:mod:`feax.viz`).
@@ -34,6 +35,7 @@ import torch
 from torch import Tensor
 
 from feax import viz
+from feax.evaluation.scene_types import failure_causes_by_scene_type, scene_type, scene_type_markdown
 from feax.geometry.curvature import curvature_profile
 from feax.io import atomic_open, write_text_atomic
 from feax.metrics.functional import (
@@ -98,6 +100,7 @@ COLUMNS = (
     "expert_path_m",
     "bucket",
     "failure_cause",
+    "scene_type",
 )
 BOOL_COLUMNS = (
     "valid",
@@ -107,7 +110,7 @@ BOOL_COLUMNS = (
     "expert_curvature_violation",
     "expert_curvature_violation_physical",
 )
-TEXT_COLUMNS = ("token", "speed_bucket", "bucket", "failure_cause")
+TEXT_COLUMNS = ("token", "speed_bucket", "bucket", "failure_cause", "scene_type")
 # feasibility columns added with the four-number report; an empty cell means "not recorded"
 OPTIONAL_COLUMNS = (
     "curvature_violation_physical",
@@ -115,6 +118,7 @@ OPTIONAL_COLUMNS = (
     "expert_curvature_violation_physical",
     "expert_path_m",
     "bucket",
+    "scene_type",
 )
 DEFAULT_SPEED_EDGES = SPEED_EDGES_MPS  # m/s: the paper's 0-2 and >= 2 m/s buckets
 
@@ -221,6 +225,7 @@ def scene_rows(
         row["expert_path_m"] = float(expert_path[b])
         row["bucket"] = flabels[int(fbucket[b])]
         row["failure_cause"] = "" if failed else failure_cause(row["nc"], row["dac"], row["pdms"])
+        row["scene_type"] = scene_type(batch.log_names[b])
         rows.append(row)
     return rows
 
@@ -331,7 +336,8 @@ def summarise(
         curvature_violations (faithful), physical_curvature_violations,
         expert_curvature_violations, expert_physical_curvature_violations, drivable_violations,
         faithful_rate, physical_rate, expert_rate, expert_physical_rate, drivable_rate}],
-        "failure_causes": {"score_zero": n, <cause>: {count, percent}}}.
+        "failure_causes": {"score_zero": n, <cause>: {count, percent}}, "failure_causes_by_scene_type":
+        `feax.evaluation.scene_types.failure_causes_by_scene_type` of the rows}.
     """
     valid = [r for r in rows if r.get("valid", True)]
     n = len(valid)
@@ -418,6 +424,7 @@ def summarise(
         "violations": violations,
         "speed_buckets": buckets,
         "failure_causes": failure,
+        "failure_causes_by_scene_type": failure_causes_by_scene_type(valid),
     }
 
 
@@ -465,6 +472,7 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
         f"| both | {f['both']['count']} | {_pct1(f['both']['percent'])} |",
         f"| other (NC, DAC > 0) | {f['other']['count']} | {_pct1(f['other']['percent'])} |",
         "",
+        *scene_type_markdown(summary.get("failure_causes_by_scene_type", [])),
     ]
     return "\n".join(lines)
 

@@ -1,6 +1,7 @@
 """Per-scene rows, CSV round trip, the summary against a plain recomputation from the CSV, compare."""
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -54,6 +55,7 @@ def random_rows(n=200, seed=0, failed=5):
                 "expert_path_m": path,
                 "bucket": bucket,
                 "failure_cause": ev.failure_cause(nc, dac, pdms) if ok else "",
+                "scene_type": str(rng.choice(["merge", "carpark", "straight", "unknown"])),
             }
         )
     return rows
@@ -98,7 +100,18 @@ def recompute_from_csv(path):
             "expert_physical_curvature_violations": sum(r["expert_curvature_violation_physical"] == "1" for r in sel),
             "drivable_violations": sum(r["drivable_violation"] == "1" for r in sel),
         }
+    by_type = {}
+    for r in ok:
+        t = by_type.setdefault(
+            r["scene_type"], {"scenes": 0, "zero": 0, "drivable_area": 0, "collision": 0, "both": 0, "other": 0}
+        )
+        t["scenes"] += 1
+        if float(r["pdms"]) == 0.0:
+            t["zero"] += 1
+            da, col = float(r["dac"]) == 0.0, float(r["nc"]) == 0.0
+            t["both" if da and col else "drivable_area" if da else "collision" if col else "other"] += 1
     return {
+        "by_type": by_type,
         "buckets": buckets,
         "phys_rate": sum(r["curvature_violation_physical"] == "1" for r in ok) / len(ok),
         "expert_rate": sum(r["expert_curvature_violation"] == "1" for r in ok) / len(ok),
@@ -175,8 +188,29 @@ def test_summary_equals_recomputation_from_the_csv(tmp_path):
         assert f["drivable_area"]["percent"] == pytest.approx(100 * ref["da"] / ref["zero"])
         # exclusive parts partition the score-zero scenes (the paper's columns overlap by 'both')
         assert ref["da"] + ref["nc"] - ref["both"] + ref["other"] == ref["zero"]
+        # per scene type: every valid scene once, its score-zero scenes under one cause each
+        table = {e["scene_type"]: e for e in s["failure_causes_by_scene_type"]}
+        assert [e["scene_type"] for e in s["failure_causes_by_scene_type"]] == [
+            "carpark",
+            "merge",
+            "straight",
+            "unknown",
+        ]
+        assert sum(e["scenes"] for e in table.values()) == ref["valid"]
+        for kind, want in ref["by_type"].items():
+            got = table[kind]
+            assert got["scenes"] == want["scenes"] and got["score_zero"] == want["zero"], kind
+            assert {k: got[k] for k in ("drivable_area", "collision", "both", "other")} == {
+                k: want[k] for k in ("drivable_area", "collision", "both", "other")
+            }, kind
+    assert sum(t["zero"] for t in ref["by_type"].values()) == ref["zero"]
     md = (tmp_path / "summary.md").read_text()
     assert f"| {100 * ref['mean']['pdms']:.2f} |" in md and "| 0-2 m/s |" in md and "| standstill |" in md
+    m = ref["by_type"]["merge"]
+    assert "## Failure causes by scene type" in md
+    assert f"| merge | {m['scenes']} |" in md and (
+        f"| {m['zero']} | {m['drivable_area']} | {m['collision']} | {m['both']} | {m['other']} |" in md
+    )
 
 
 def test_csv_round_trip_preserves_rows(tmp_path):
@@ -269,6 +303,26 @@ def test_scene_rows_from_the_scorer_on_hand_built_scenes():
     assert by["arc"]["curvature_violation"] and 0.098 < by["arc"]["max_abs_curvature"] < 0.13
     assert by["car"]["nc"] == 0.0 and by["car"]["failure_cause"] == "collision"
     assert by["slow"]["speed_bucket"] == "0-2 m/s" and by["slow"]["t0_speed"] == pytest.approx(1.0)
+    assert {r["scene_type"] for r in rows} == {"unknown"}  # feax.testing's log name records no type
+
+
+def test_scene_type_comes_from_the_generators_log_name():
+    a = dataclasses.replace(straight_road_scene("a"), log_name="feax.data.synthetic-v3:merge")
+    b = dataclasses.replace(straight_road_scene("b"), log_name="2021.05.12.22.00.38_veh-35_01008_01518")
+    c = dataclasses.replace(straight_road_scene("c"), log_name="")
+    batch = collate_scenes([a, b, c])
+    assert batch.log_names == ["feax.data.synthetic-v3:merge", "2021.05.12.22.00.38_veh-35_01008_01518", ""]
+    straight = torch.tensor(np.stack([_plans()[0]] * 3), dtype=torch.float32)
+    assert [r["scene_type"] for r in ev.scene_rows(batch, straight)] == ["merge", "unknown", "unknown"]
+
+
+def test_older_csv_without_scene_types_counts_them_unknown(tmp_path):
+    rows = random_rows(40)
+    for r in rows:
+        del r["scene_type"]
+    ev.write_results_csv(tmp_path / "r.csv", rows)
+    table = ev.summarise(ev.read_results_csv(tmp_path / "r.csv"))["failure_causes_by_scene_type"]
+    assert [(e["scene_type"], e["scenes"]) for e in table] == [("unknown", 35)]
 
 
 def test_scene_rows_take_given_scores_and_flag_failures():
