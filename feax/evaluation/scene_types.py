@@ -2,7 +2,7 @@
 
 The scene type is what the scene's generator recorded in its ``log_name`` after the last ':'
 (the synthetic generator writes ``feax.data.synthetic-v<N>:<type>``: straight, curve, merge,
-lane_change, narrow, intersection, t_junction, carpark); scenes without one (converted logs,
+lane_change, narrow, intersection, t_junction, carpark, highway); scenes without one (converted logs,
 hand-built scenes) are "unknown". Each score-zero scene counts once, under its exclusive cause
 (the ``failure_cause`` column: drivable_area = DAC 0 only, collision = NC 0 only, both, other),
 so a type's four causes sum to its score-zero scenes.
