@@ -196,3 +196,16 @@ def test_the_checker_sees_what_it_should():
     assert rank("feax.cli") > rank("feax.types") and rank("feax.scoring.pdm") < rank("feax.metrics.pdms")
     assert REASON.search("    from feax.viz import render_scene  # startup")
     assert not REASON.search("    import numpy")
+
+
+MAX_LINES = 500
+
+
+def test_no_module_is_longer_than_the_limit():
+    """One concept per module: a file past MAX_LINES is split along its seams (issue 17)."""
+    long = {
+        str(path.relative_to(ROOT.parent)): n
+        for path in MODULES.values()
+        if (n := len(path.read_text().splitlines())) > MAX_LINES
+    }
+    assert not long, f"modules over {MAX_LINES} lines: {long}"

@@ -23,19 +23,33 @@ scored (``valid``); failed scenes are counted and reported, never averaged in as
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from feax import viz
-from feax.evaluation.scene_types import failure_causes_by_scene_type, scene_type, scene_type_markdown
+from feax.evaluation.results import (  # noqa: F401  (the CSV API stays importable from here)
+    BOOL_COLUMNS,
+    COLUMNS,
+    OPTIONAL_COLUMNS,
+    SUBSCORE_KEYS,
+    TEXT_COLUMNS,
+    read_results_csv,
+    write_results_csv,
+)
+from feax.evaluation.scene_types import failure_causes_by_scene_type, scene_type
+from feax.evaluation.tables import (  # noqa: F401  (the tables are part of the report API)
+    MAIN_TABLE,
+    compare_markdown,
+    feasibility_table,
+    summary_markdown,
+)
 from feax.geometry.curvature import curvature_profile
 from feax.io import atomic_open, write_text_atomic
 from feax.metrics.functional import (
@@ -56,7 +70,6 @@ from feax.metrics.functional import (
     t0_speed,
     valid_plans,
 )
-from feax.modules.il import describe_protocol
 from feax.scoring.pdm import PDMScorer
 from feax.types import SceneBatch
 
@@ -82,44 +95,6 @@ __all__ = [
     "write_run",
 ]
 
-SUBSCORE_KEYS = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
-MAIN_TABLE = (("NC", "nc"), ("DAC", "dac"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))
-COLUMNS = (
-    "token",
-    *SUBSCORE_KEYS,
-    "progress_m",
-    "valid",
-    "drivable_violation",
-    "curvature_violation",
-    "curvature_violation_physical",
-    "max_abs_curvature",
-    "expert_curvature_violation",
-    "expert_curvature_violation_physical",
-    "t0_speed",
-    "speed_bucket",
-    "expert_path_m",
-    "bucket",
-    "failure_cause",
-    "scene_type",
-)
-BOOL_COLUMNS = (
-    "valid",
-    "drivable_violation",
-    "curvature_violation",
-    "curvature_violation_physical",
-    "expert_curvature_violation",
-    "expert_curvature_violation_physical",
-)
-TEXT_COLUMNS = ("token", "speed_bucket", "bucket", "failure_cause", "scene_type")
-# feasibility columns added with the four-number report; an empty cell means "not recorded"
-OPTIONAL_COLUMNS = (
-    "curvature_violation_physical",
-    "expert_curvature_violation",
-    "expert_curvature_violation_physical",
-    "expert_path_m",
-    "bucket",
-    "scene_type",
-)
 DEFAULT_SPEED_EDGES = SPEED_EDGES_MPS  # m/s: the paper's 0-2 and >= 2 m/s buckets
 
 
@@ -253,60 +228,6 @@ def _score_table(scores: Mapping[str, Tensor] | Any, B: int) -> dict[str, np.nda
 
 
 # --------------------------------------------------------------------------------------------
-# CSV
-# --------------------------------------------------------------------------------------------
-def write_results_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> Path:
-    """Write result rows (keys :data:`COLUMNS`; extra keys are appended as columns)."""
-    rows = list(rows)
-    extra = sorted({k for r in rows for k in r} - set(COLUMNS))
-    cols = list(COLUMNS) + extra
-    p = Path(path)
-    with atomic_open(p, "w", newline="", encoding="utf-8") as f:
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({c: _cell(r.get(c, "")) for c in cols})
-    return p
-
-
-def _cell(v: Any) -> Any:
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
-    return v
-
-
-def read_results_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """Read a results CSV back into rows with typed values (floats, bools, strings)."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"results file not found: {p}")
-    with open(p, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in ("token", "pdms", "nc", "dac", "valid") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"{p}: not a feax results CSV (missing columns {missing})")
-        rows = []
-        for line, raw in enumerate(reader, start=2):
-            row: dict[str, Any] = {}
-            for k, v in raw.items():
-                if v == "" and k in OPTIONAL_COLUMNS:
-                    continue  # a column this run did not fill (e.g. rows written before it existed)
-                try:
-                    if k in TEXT_COLUMNS:
-                        row[k] = v
-                    elif k in BOOL_COLUMNS:
-                        row[k] = bool(int(v))
-                    else:
-                        row[k] = float(v) if v != "" else float("nan")
-                except ValueError as exc:
-                    raise ValueError(f"{p}, line {line}, column {k!r}: cannot read {v!r}") from exc
-            rows.append(row)
-    return rows
-
-
-# --------------------------------------------------------------------------------------------
 # Summary
 # --------------------------------------------------------------------------------------------
 def summarise(
@@ -426,145 +347,6 @@ def summarise(
         "failure_causes": failure,
         "failure_causes_by_scene_type": failure_causes_by_scene_type(valid),
     }
-
-
-def _pct(v: float | None, digits: int = 2) -> str:
-    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100.0 * v:.{digits}f}"
-
-
-def summary_markdown(summary: Mapping[str, Any]) -> str:
-    """The summary as Markdown: main table, violations, speed buckets, failure causes."""
-    s, v = summary["scores"], summary["violations"]
-    title = f"# Evaluation: {summary['name']}" if summary.get("name") else "# Evaluation"
-    protocol = summary.get("protocol")
-    lines = [
-        title,
-        "",
-        *([f"Protocol: {describe_protocol(protocol)}.", ""] if protocol else []),
-        f"{summary['num_scenes']} scenes, {summary['num_valid']} scored"
-        + (f", **{summary['num_failed']} failed** (excluded from the means)" if summary["num_failed"] else "")
-        + ". Scores and rates in %.",
-        "",
-        "| " + " | ".join(h for h, _ in MAIN_TABLE) + " | DA viol. | curv. viol. |",
-        "|" + "---|" * (len(MAIN_TABLE) + 2),
-        "| "
-        + " | ".join(_pct(s[k]) for _, k in MAIN_TABLE)
-        + f" | {_pct(v['drivable_area_rate'])} | {_pct(v['curvature_rate'])} |",
-        "",
-        f"DA viol.: {v['drivable_area_count']} scene(s) whose plan puts a footprint corner off the drivable area at some "
-        f"planned pose (exact polygon test). Curv. viol.: {v['curvature_count']} scene(s) with |kappa| above the adaptive "
-        f"bound at some plan point (faithful: the paper's definition). DAC 0 after simulation: {v['dac_zero_count']} "
-        "scene(s) (the paper's DA column equals 100 - DAC).",
-        "",
-        *feasibility_table(summary),
-    ]
-    f = summary["failure_causes"]
-    lines += [
-        "",
-        "## Failure causes of score-zero scenes",
-        "",
-        f"{f['score_zero']} scenes scored PDMS 0. Percentages of those; drivable area and collision include 'both'.",
-        "",
-        "| cause | scenes | % |",
-        "|---|---|---|",
-        f"| drivable-area non-compliance (DAC 0) | {f['drivable_area']['count']} | {_pct1(f['drivable_area']['percent'])} |",
-        f"| at-fault collision (NC 0) | {f['collision']['count']} | {_pct1(f['collision']['percent'])} |",
-        f"| both | {f['both']['count']} | {_pct1(f['both']['percent'])} |",
-        f"| other (NC, DAC > 0) | {f['other']['count']} | {_pct1(f['other']['percent'])} |",
-        "",
-        *scene_type_markdown(summary.get("failure_causes_by_scene_type", [])),
-    ]
-    return "\n".join(lines)
-
-
-def feasibility_table(summary: Mapping[str, Any]) -> list[str]:
-    """Markdown lines: the four feasibility numbers (%) per bucket and over all scenes."""
-    v = summary["violations"]
-    lines = [
-        "Feasibility (% of the bucket's scenes): faithful = the paper's curvature flag (any plan point); "
-        "physical = points slower than 0.5 m/s ignored; expert = the expert's faithful flag through the same estimator "
-        "(physical in brackets); DA = plan footprint off the drivable area. Standstill: the expert moves < 0.5 m in 4 s; "
-        "the other scenes by t0 speed.",
-        "",
-        "| bucket | scenes | curv. faithful | curv. physical | expert curv. | DA viol. |",
-        "|---|---|---|---|---|---|",
-    ]
-
-    def cells(n, faithful, physical, expert, expert_phys, drivable) -> str:
-        exp = _pct(expert) if expert is not None else "n/a"
-        if expert_phys is not None:
-            exp += f" ({_pct(expert_phys)})"
-        return f"{n} | {_pct(faithful)} | {_pct(physical)} | {exp} | {_pct(drivable)}"
-
-    for b in summary["speed_buckets"]:
-        lines.append(
-            f"| {b['bucket']} | "
-            + cells(
-                b["scenes"],
-                b.get("faithful_rate"),
-                b.get("physical_rate"),
-                b.get("expert_rate"),
-                b.get("expert_physical_rate"),
-                b.get("drivable_rate"),
-            )
-            + " |"
-        )
-    lines.append(
-        "| all | "
-        + cells(
-            summary["num_valid"],
-            v.get("curvature_rate"),
-            v.get("curvature_physical_rate"),
-            v.get("expert_curvature_rate"),
-            v.get("expert_curvature_physical_rate"),
-            v.get("drivable_area_rate"),
-        )
-        + " |"
-    )
-    return lines
-
-
-def _pct1(p: float) -> str:
-    return "n/a" if math.isnan(p) else f"{p:.2f}"
-
-
-def compare_markdown(summaries: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> str:
-    """Several runs side by side (the ablation table): one row per run.
-
-    Columns: NC, DAC, TTC, C, EP, PDMS, DA viol. (plan off the drivable area), curv. viol.
-    (faithful), curv. phys. (physical; n/a for an older summary) (all %), faithful curvature
-    violations per bucket (counts), scored scenes.
-    """
-    if not summaries:
-        raise ValueError("compare: no runs")
-    names = list(names) if names is not None else [s.get("name") or f"run {i}" for i, s in enumerate(summaries)]
-    if len(names) != len(summaries):
-        raise ValueError(f"compare: {len(names)} names for {len(summaries)} runs")
-    buckets = [b["bucket"] for b in summaries[0]["speed_buckets"]]
-    head = [
-        "run",
-        *(h for h, _ in MAIN_TABLE),
-        "DA viol.",
-        "curv. viol.",
-        "curv. phys.",
-        *(f"curv. {b}" for b in buckets),
-        "scenes",
-    ]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for name, s in zip(names, summaries):
-        by = {b["bucket"]: b["curvature_violations"] for b in s["speed_buckets"]}
-        viol = s["violations"]
-        cells = [
-            name,
-            *(_pct(s["scores"][k]) for _, k in MAIN_TABLE),
-            _pct(viol["drivable_area_rate"]),
-            _pct(viol["curvature_rate"]),
-            _pct(viol.get("curvature_physical_rate")),
-        ]
-        cells += [str(by.get(b, "n/a")) for b in buckets]
-        cells.append(f"{s['num_valid']}" + (f" ({s['num_failed']} failed)" if s.get("num_failed") else ""))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
 
 
 def load_summary(run: str | os.PathLike) -> dict[str, Any]:
