@@ -74,6 +74,8 @@ class DiffusionPlanner(nn.Module):
             (train-split stats at fit start, then stored in the checkpoint).
         x_range, y_range, heading_range: (low, high) for normalization "explicit".
         clamp_x0: clamp x0_hat to [-1, 1] at every step and before regularisers (paper: yes).
+        regularise_below_t: regularisers act only on samples with t below this, scaled by their
+            share; None (default): every timestep, the paper's form (docs/planner.md).
         guidance_schedule: when and how far guidance moves x0 (`feax.guidance.update.GuidanceSchedule`;
             default: the paper's last K = 3 of 5 steps, step 0.05 j / K, heading scale 0.1).
         ego_velocity_scale, ego_acceleration_scale, ego_position_scale: scales of the ego-status
@@ -99,6 +101,7 @@ class DiffusionPlanner(nn.Module):
         y_range: tuple[float, float] | None = None,
         heading_range: tuple[float, float] | None = None,
         clamp_x0: bool = True,
+        regularise_below_t: int | None = None,
         guidance_schedule: GuidanceSchedule | None = None,
         ego_velocity_scale: float = 10.0,
         ego_acceleration_scale: float = 3.0,
@@ -138,6 +141,9 @@ class DiffusionPlanner(nn.Module):
         for reg in regularisers or []:
             reg.bind_normalizer(self.normalizer)  # e.g. the curvature regulariser's bf16 path
         self.clamp_x0 = clamp_x0
+        self.regularise_below_t = None if regularise_below_t is None else int(regularise_below_t)
+        if self.regularise_below_t is not None and not 0 < self.regularise_below_t <= num_train_timesteps:
+            raise ValueError(f"regularise_below_t must be in 1..{num_train_timesteps}, got {regularise_below_t}")
         self.guidance_schedule = guidance_schedule
         self.ego_scales = (ego_velocity_scale, ego_acceleration_scale, ego_position_scale)
         if ego_acceleration_range is not None and not float(ego_acceleration_range[0]) < float(
@@ -216,10 +222,14 @@ class DiffusionPlanner(nn.Module):
         if len(self.regularisers):
             with torch.autocast(device_type=x0.device.type, enabled=False):
                 x0_m = self.normalizer.denormalize(self._clamp(x0_hat.float()))
+                reg_batch, share = batch, 1.0
+                if self.regularise_below_t is not None:
+                    keep = torch.nonzero(t < self.regularise_below_t).flatten()
+                    x0_m, reg_batch, share = x0_m[keep], batch.select(keep), len(keep) / B
                 for reg in self.regularisers:
-                    value = reg(x0_m, batch)
+                    value = reg(x0_m, reg_batch) if len(x0_m) else x0_m.sum()
                     terms[f"loss/{type(reg).__name__}"] = value
-                    total = total + reg.weight * value
+                    total = total + reg.weight * (share * value)
         terms["loss"] = total
         return terms
 

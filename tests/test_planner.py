@@ -147,6 +147,32 @@ def test_regulariser_sees_clamped_metres_and_is_weighted():
     )
 
 
+def test_regularise_below_t_keeps_only_the_low_noise_samples_and_scales_by_their_share():
+    batch = scenes(6)
+
+    def gen():
+        return torch.Generator().manual_seed(3)
+
+    reg = RecordingRegulariser(weight=0.5)
+    p = small_planner("x0", regularisers=[reg], regularise_below_t=50)
+    keep = p.schedule.sample_timesteps(6, generator=gen()) < 50  # the loss's first draw on `gen`
+    assert 0 < int(keep.sum()) < 6  # this seed draws both kinds
+    terms = p.loss(batch, generator=gen())
+    assert reg.seen[0].shape == (int(keep.sum()), 8, 3)
+    share = float(keep.float().mean())
+    assert terms["loss"].item() == pytest.approx(
+        terms["loss/x0"].item() + 0.5 * share * terms["loss/RecordingRegulariser"].item(), rel=1e-6
+    )
+    # a bound of T keeps every sample: the paper's form, the same loss as without the option
+    full = small_planner("x0", regularisers=[RecordingRegulariser(weight=0.5)], regularise_below_t=100)
+    plain = small_planner("x0", regularisers=[RecordingRegulariser(weight=0.5)])
+    plain.load_state_dict(full.state_dict())
+    a, b = full.loss(batch, generator=gen()), plain.loss(batch, generator=gen())
+    assert a["loss"].item() == pytest.approx(b["loss"].item(), rel=1e-6)
+    with pytest.raises(ValueError, match="regularise_below_t"):
+        small_planner("x0", regularise_below_t=0)
+
+
 class PullLeft(GuidanceOperator):
     """Cost = sum of (y - target)^2 in metres; records what it is given."""
 
