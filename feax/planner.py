@@ -226,7 +226,7 @@ class DiffusionPlanner(nn.Module):
                 if self.regularise_below_t is not None:
                     keep = torch.nonzero(t < self.regularise_below_t).flatten()
                     x0_m, reg_batch, share = x0_m[keep], batch.select(keep), len(keep) / B
-                for reg in self.regularisers:
+                for reg in cast(Sequence[Regulariser], self.regularisers):
                     value = reg(x0_m, reg_batch) if len(x0_m) else x0_m.sum()
                     terms[f"loss/{type(reg).__name__}"] = value
                     total = total + reg.weight * (share * value)
