@@ -1,7 +1,8 @@
-# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 12 minutes from an
-# empty data cache, generation included): trajectory-centric x0 prediction + adaptive curvature
-# regularisation (weight 0.003, masked below 1 m/s and capped; see planner/feaxdrive_il.yaml) in
-# training, drivable-area guidance on the last 3 of 5 DDIM steps at evaluation.
+# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 15-27 minutes from
+# an empty data cache on 2 cores, generation included; README "Set up"): trajectory-centric x0
+# prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
+# see planner/feaxdrive_il.yaml) in training, drivable-area guidance on the last 3 of 5 DDIM
+# steps at evaluation.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
 # Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);
