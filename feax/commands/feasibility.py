@@ -149,6 +149,7 @@ def bucket_summary(rows: list[tuple]) -> list[tuple[str, int, list[float]]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from feax.data.limits import clip_text  # startup
     from feax.data.scene import iter_scenes  # startup
     from feax.errors import FeaxError  # startup
 
@@ -164,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
         raise FeaxError(
-            f"proposals file {args.proposals}: token {missing[0]!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}"
+            f"proposals file {args.proposals}: token {clip_text(missing[0])!r}{more} not found under --scenes {' '.join(map(str, args.scenes))}"
         )
     ordered = [found[t] for t in tokens]
     rows = feasibility_rows(ordered, traj, args.batch_size)

@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from feax import evaluation as ev  # startup
     from feax import viz  # startup
     from feax.data.batch import collate_scenes  # startup
+    from feax.data.limits import clip_text  # startup
     from feax.data.scene import load_scenes  # startup
     from feax.errors import FeaxError  # startup
 
@@ -77,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         plans = _read_proposals(proposals, args.proposal)
         missing = [t for t in plans if t not in scenes]
         if missing:
-            raise FeaxError(f"{proposals}: {len(missing)} token(s) not in the scenes, e.g. {missing[0]!r}")
+            raise FeaxError(f"{proposals}: {len(missing)} token(s) not in the scenes, e.g. {clip_text(missing[0])!r}")
 
     # ---- choose scenes
     if args.tokens:

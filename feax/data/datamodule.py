@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset
 from feax.data.augment import SceneAugmentation
 from feax.data.batch import collate_scenes
 from feax.data.features import FeatureStore
+from feax.data.limits import clip_text
 from feax.data.raster import RasterConfig, bev_raster
 from feax.data.scene import Scene, read_scenes
 from feax.data.synthetic.generate import (
@@ -58,7 +59,9 @@ def _feature_lookup(store: Any, token: str) -> tuple[np.ndarray, np.ndarray]:
     """(features (S, C) float32, mask (S,) bool) of one token from a `FeatureStore`."""
     got = store.get(token)
     if got is None:
-        raise KeyError(f"feature store {getattr(store, 'root', store)!s}: no features for scene token {token!r}")
+        raise KeyError(
+            f"feature store {getattr(store, 'root', store)!s}: no features for scene token {clip_text(token)!r}"
+        )
     if isinstance(got, dict):
         feats, mask = got["features"], got.get("mask", got.get("features_mask"))
     elif isinstance(got, tuple):

@@ -27,6 +27,7 @@ import numpy as np
 from safetensors import safe_open
 from safetensors.numpy import save_file
 
+from feax.data.limits import clip_text
 from feax.io import atomic_open, atomic_path, open_regular_file
 
 STORE_FORMAT = "feax-feature-store"
@@ -228,7 +229,7 @@ class FeatureStore:
         shard = self._where.get(token)
         if shard is None:
             raise MissingFeatureError(
-                f"feature store {self.root} has no features for scene token {token!r} "
+                f"feature store {self.root} has no features for scene token {clip_text(token)!r} "
                 f"({len(self)} tokens cached; run `feax cache-features` over this scene)"
             )
         arr = self._handle(shard).get_tensor(token)
@@ -333,20 +334,20 @@ class FeatureStoreWriter:
     def add(self, token: str, features: np.ndarray) -> None:
         """Queue one token's (S, C) features; flushes a shard when `shard_size` are queued."""
         if not isinstance(token, str) or not token:
-            raise FeatureStoreError(f"scene token must be a non-empty str, got {token!r}")
+            raise FeatureStoreError(f"scene token must be a non-empty str, got {clip_text(token)!r}")
         if token in self:
-            raise FeatureStoreError(f"feature store {self.root} already holds scene token {token!r}")
+            raise FeatureStoreError(f"feature store {self.root} already holds scene token {clip_text(token)!r}")
         x = np.asarray(features)
         if x.ndim != 2:
-            raise FeatureStoreError(f"features of token {token!r} have shape {x.shape}; expected (S, C)")
+            raise FeatureStoreError(f"features of token {clip_text(token)!r} have shape {x.shape}; expected (S, C)")
         if self._index["width"] is None:
             self._index["width"] = int(x.shape[1])
         if x.shape[1] != self._index["width"]:
             raise FeatureStoreError(
-                f"features of token {token!r} have width {x.shape[1]}; the store holds width {self._index['width']}"
+                f"features of token {clip_text(token)!r} have width {x.shape[1]}; the store holds width {self._index['width']}"
             )
         if not np.isfinite(x).all():
-            raise FeatureStoreError(f"features of token {token!r} contain NaN or inf")
+            raise FeatureStoreError(f"features of token {clip_text(token)!r} contain NaN or inf")
         self._buffer[token] = np.ascontiguousarray(x, dtype=self._index["dtype"])
         if len(self._buffer) >= self.shard_size:
             self.flush()

@@ -129,3 +129,14 @@ def test_a_scene_without_route_or_reference_is_a_clean_error(tmp_path, capsys):
         "feax: error: pdm_closed: scene token 'a' has no route centerline (fewer than 2 vertices), so PDM-Closed "
         "cannot plan it: give the scene a reference_trajectory or leave it out"
     )
+
+
+@pytest.mark.parametrize("command", ["score", "feasibility", "render"])
+def test_a_long_unknown_token_is_named_in_at_most_80_characters(tmp_path, capsys, command):
+    d, p = _setup(tmp_path, np.stack([LINE, LINE]).astype(np.float32)[None])
+    long = "y" * 200
+    np.savez(p, tokens=np.array(["a", long]), trajectories=np.stack([LINE, LINE]).astype(np.float32)[None].repeat(2, 0))
+    out = ["--out", str(tmp_path / "o.csv")] if command != "render" else ["--out", str(tmp_path / "figs")]
+    assert main([command, "--scenes", str(d), "--proposals", str(p), *out]) != 0
+    err = capsys.readouterr().err
+    assert "y" * 60 in err and "y" * 81 not in err, err
