@@ -218,7 +218,8 @@ class ILModule(pl.LightningModule):
         return traj
 
     def evaluation_protocol(self) -> dict[str, Any]:
-        """How evaluation samples: {"name", "eta", "sigma_min", "noise_clip", "seed", "guidance"}.
+        """How evaluation samples: {"name", "eta", "sigma_min", "noise_clip", "seed", "guidance",
+        "samples", "selector"} (selector: the class name ranking the samples, or None).
 
         name is "deterministic" (eta 0, the default), "authors_stochastic" (eta 1, sigma floor
         1e-4, noise clip 1: the FeaXDrive authors' evaluation, `configs/eval/authors_protocol.yaml`)
@@ -241,6 +242,10 @@ class ILModule(pl.LightningModule):
             "noise_clip": None if clip is None else float(clip),
             "seed": int(self.eval_seed),
             "guidance": bool(self.eval_guidance),
+            "samples": int(self.eval_num_samples),
+            "selector": type(self.selector).__name__
+            if self.selector is not None and self.eval_num_samples > 1
+            else None,
         }
 
     def _eval_step(
@@ -312,14 +317,16 @@ def describe_protocol(protocol: Mapping[str, Any]) -> str:
     """
     p = protocol
     g = "on" if p.get("guidance") else "off"
+    # candidate selection is not part of the paper's protocols: say so wherever the line appears
+    pick = f"; best of {p['samples']} by {p['selector']}" if p.get("selector") else ""
     if p.get("name") == "deterministic":
-        return f"deterministic (DDIM eta 0, seed {p.get('seed')}, guidance {g})"
+        return f"deterministic (DDIM eta 0, seed {p.get('seed')}, guidance {g}{pick})"
     clip = "none" if p.get("noise_clip") is None else f"+-{p['noise_clip']:g}"
     floor = "none" if p.get("sigma_min") is None else f"{p['sigma_min']:g}"
     label = "authors' stochastic" if p.get("name") == "authors_stochastic" else "stochastic"
     return (
         f"{label} (DDIM eta {p.get('eta', 0.0):g}, sigma floor {floor}, noise clip {clip}, seed {p.get('seed')}, "
-        f"guidance {g})"
+        f"guidance {g}{pick})"
     )
 
 

@@ -52,6 +52,8 @@ def test_the_protocol_is_named():
         "noise_clip": None,
         "seed": 0,
         "guidance": False,
+        "samples": 1,
+        "selector": None,
     }
     p = module(**AUTHORS).evaluation_protocol()
     assert (p["name"], p["eta"], p["sigma_min"], p["noise_clip"]) == ("authors_stochastic", 1.0, 1e-4, 1.0)
@@ -59,6 +61,16 @@ def test_the_protocol_is_named():
     # eta 1 with the sampler's own GRPO floors (0.04, +-5) is another stochastic protocol
     q = module(eval_eta=1.0).evaluation_protocol()
     assert (q["name"], q["sigma_min"], q["noise_clip"]) == ("stochastic", 0.04, 5.0)
+
+
+def test_candidate_selection_is_named_in_the_protocol_line():
+    from feax.selectors import ForecastPDMSelector
+
+    p = module(selector=ForecastPDMSelector(), eval_num_samples=4).evaluation_protocol()
+    assert (p["samples"], p["selector"]) == (4, "ForecastPDMSelector")
+    assert describe_protocol(p) == "deterministic (DDIM eta 0, seed 0, guidance off; best of 4 by ForecastPDMSelector)"
+    # one sample: nothing to select, so the protocol is the plain one
+    assert module(selector=ForecastPDMSelector()).evaluation_protocol()["selector"] is None
 
 
 def test_step_noise_shape_is_checked():
