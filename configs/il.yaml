@@ -1,5 +1,5 @@
-# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 15-27 minutes from
-# an empty data cache on 2 cores, generation included; README "Set up"): trajectory-centric x0
+# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 15 minutes from an
+# empty data cache on 2 quiet cores, generation included; README "Set up"): trajectory-centric x0
 # prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
 # see planner/feaxdrive_il.yaml) in training, drivable-area guidance on the last 3 of 5 DDIM
 # steps at evaluation.
