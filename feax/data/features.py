@@ -334,7 +334,7 @@ class FeatureStoreWriter:
     def add(self, token: str, features: np.ndarray) -> None:
         """Queue one token's (S, C) features; flushes a shard when `shard_size` are queued."""
         if not isinstance(token, str) or not token:
-            raise FeatureStoreError(f"scene token must be a non-empty str, got {clip_text(token)!r}")
+            raise FeatureStoreError(f"scene token must be a non-empty str, got {clip_text(repr(token))}")
         if token in self:
             raise FeatureStoreError(f"feature store {self.root} already holds scene token {clip_text(token)!r}")
         x = np.asarray(features)

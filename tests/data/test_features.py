@@ -135,3 +135,10 @@ def test_store_pickles_for_dataloader_workers(tmp_path):
     store.get("a")  # opens a handle
     clone = pickle.loads(pickle.dumps(store))
     np.testing.assert_array_equal(clone.get("a"), np.arange(6, dtype=np.float32).reshape(2, 3))
+
+
+@pytest.mark.parametrize("token, shown", [(None, "None"), (5, "5"), ("", "''")])
+def test_a_token_that_is_not_a_non_empty_str_is_named_not_crashed_on(tmp_path, token, shown):
+    w = FeatureStoreWriter(tmp_path, width=4)
+    with pytest.raises(FeatureStoreError, match=f"non-empty str, got {shown}$"):
+        w.add(token, np.zeros((2, 4), np.float32))
