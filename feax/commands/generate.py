@@ -98,14 +98,9 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         print(f"feax generate: --reference-splits: unknown split(s) {unknown}; splits are {', '.join(SPLITS)}")
         return 2
-    from feax.data.synthetic.manifest import read_manifest  # startup
-
-    man = read_manifest(out)
-    finished = man is not None and all(
-        sum(e.count for e in man.shards.get(k, [])) >= v for k, v in sizes.items() if v > 0
-    )
-    if not finished:  # a finished folder is only read (e.g. for --report / --compare)
-        print(generation_plan(out, sizes, args.seed, args.shard_size, ref, args.workers, skip_hint=False), flush=True)
+    plan = generation_plan(out, sizes, args.seed, args.shard_size, ref, args.workers, skip_hint=False)
+    if plan:  # empty for a finished folder, which is only read (e.g. for --report / --compare)
+        print(plan, flush=True)
     t0 = time.perf_counter()
     try:
         man = generate_dataset(

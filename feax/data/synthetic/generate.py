@@ -135,12 +135,15 @@ def generation_plan(
     skip_hint: bool = True,
 ) -> str:
     """The lines printed before a generation starts: what it makes (or finishes) in `root`, about
-    how long it takes on this machine, and (`skip_hint`) how a training run skips it."""
+    how long it takes on this machine, and (`skip_hint`) how a training run skips it; "" when
+    the folder already holds every scene asked for."""
     root = Path(root)
     sizes = {k: v for k, v in sizes.items() if v > 0}
     man = read_manifest(root)
     done = {s: sum(e.count for e in es) for s, es in man.shards.items()} if man is not None else {}
     todo = {k: max(0, v - done.get(k, 0)) for k, v in sizes.items()}
+    if not any(todo.values()):
+        return ""
     refs = [r for r in reference_splits if r in sizes]
     est = estimate_generation(todo, shard_size, refs, workers)
     split_text = ", ".join(f"{k} {v:,}" for k, v in sizes.items())
