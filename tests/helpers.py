@@ -124,3 +124,18 @@ class KillAtStep(pl.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if trainer.global_step >= self.step:
             os.kill(os.getpid(), signal.SIGKILL)
+
+
+def quiet_trainer(tmp_path, **kwargs) -> pl.Trainer:
+    """A one-process CPU `pl.Trainer` that writes into `tmp_path` and prints nothing: no
+    logger, progress bar or model summary (`kwargs` add or override Trainer arguments)."""
+    args: dict = dict(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    args.update(kwargs)
+    return pl.Trainer(**args)

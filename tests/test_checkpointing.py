@@ -17,7 +17,7 @@ from torch import nn
 from feax.checkpointing import LastCheckpoint, find_last_checkpoint
 from feax.cli import main
 from feax.io import load_checkpoint
-from tests.helpers import CONFIGS, REPO, config_args, data_args, write_dataset
+from tests.helpers import CONFIGS, REPO, config_args, data_args, quiet_trainer, write_dataset
 
 
 # ---------------------------------------------------------------------------- the cadence
@@ -58,14 +58,10 @@ def _loader(n: int):
 
 def _fit(tmp_path, every_n, batches, epochs, max_steps=-1, **trainer_kwargs):
     rec = SaveRecorder()
-    trainer = pl.Trainer(
-        accelerator="cpu",
+    trainer = quiet_trainer(
+        tmp_path,
         max_epochs=epochs,
         max_steps=max_steps,
-        logger=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
         callbacks=[LastCheckpoint(every_n_train_steps=every_n), rec],
         **trainer_kwargs,
     )

@@ -12,6 +12,7 @@ from torch.utils.data import DataLoader
 from feax import evaluation as ev
 from feax.data.scene import collate_scenes
 from feax.testing import straight_road_scene
+from tests.helpers import quiet_trainer
 
 
 class ExpertModule(pl.LightningModule):
@@ -44,16 +45,7 @@ def loader(tokens, batch_size=2):
 
 
 def trainer(tmp_path, callbacks, logger=False):
-    return pl.Trainer(
-        accelerator="cpu",
-        devices=1,
-        logger=logger,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
-        callbacks=callbacks,
-    )
+    return quiet_trainer(tmp_path, logger=logger, enable_checkpointing=False, callbacks=callbacks)
 
 
 @pytest.mark.parametrize("return_outputs", [True, False])

@@ -1,6 +1,5 @@
 """The results writer with the real planner and ILModule: intermediates, and a `Trainer.test` run."""
 
-import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
@@ -9,6 +8,7 @@ from torch.utils.data import DataLoader
 from feax import evaluation as ev
 from feax.data.scene import collate_scenes
 from feax.testing import straight_road_scene
+from tests.helpers import quiet_trainer
 
 
 def small_planner():
@@ -53,16 +53,7 @@ def test_results_writer_with_the_ilmodule(tmp_path):
     module = ILModule(small_planner(), eval_guidance=True)
     writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=2)
     loader = DataLoader(scenes(), batch_size=2, collate_fn=collate_scenes)
-    trainer = pl.Trainer(
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        inference_mode=False,
-        default_root_dir=str(tmp_path),
-        callbacks=[writer],
-    )
+    trainer = quiet_trainer(tmp_path, enable_checkpointing=False, inference_mode=False, callbacks=[writer])
     trainer.test(module, loader, verbose=False)
     rows = ev.read_results_csv(tmp_path / "eval" / "results.csv")
     assert [r["token"] for r in rows] == ["s0", "s1", "s2"]
@@ -93,15 +84,7 @@ def test_results_writer_under_inference_mode_draws_the_intermediates(tmp_path, m
     monkeypatch.setattr(viz, "render_scene", spy)
     module = ILModule(small_planner(), eval_guidance=True)
     writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=3)
-    trainer = pl.Trainer(
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
-        callbacks=[writer],
-    )
+    trainer = quiet_trainer(tmp_path, enable_checkpointing=False, callbacks=[writer])
     assert trainer.test_loop.inference_mode  # Lightning's default, the one `feax test` runs under
     trainer.test(module, DataLoader(scenes(), batch_size=2, collate_fn=collate_scenes), verbose=False)
     assert len(drawn) == 3

@@ -11,7 +11,6 @@ rows with plain Python.
 import json
 import math
 
-import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
@@ -25,6 +24,7 @@ from feax.modules import ILModule
 from feax.planner import DiffusionPlanner
 from feax.scoring.pdm import PDMScorer
 from feax.testing import AgentSpec, straight_road_scene
+from tests.helpers import quiet_trainer
 
 T = torch.arange(1, 9, dtype=torch.float32) * 0.5
 
@@ -113,15 +113,7 @@ def test_logged_metrics_equal_the_summary_and_plans_are_scored_once(tmp_path, mo
     module = PlannedModule(planner)
     writer = ev.ResultsWriter(output_dir=str(tmp_path / "eval"), num_worst=0, plots=False)
     loader = DataLoader(scenes(), batch_size=4, collate_fn=collate_scenes)
-    trainer = pl.Trainer(
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        default_root_dir=str(tmp_path),
-        callbacks=[writer],
-    )
+    trainer = quiet_trainer(tmp_path, enable_checkpointing=False, callbacks=[writer])
     trainer.test(module, loader, verbose=False)
     assert len(calls) == len(loader)  # once per batch: for the metric and the report alike
 
