@@ -2,11 +2,12 @@
 # empty data cache on 2 quiet cores, generation included; README "Set up"): trajectory-centric x0
 # prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
 # see planner/feaxdrive_il.yaml) in training, drivable-area guidance on the last 3 of 5 DDIM
-# steps at evaluation.
+# steps at evaluation, and feax's curvature guidance (not in the paper) on the last one.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
 # Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);
-# this file itself is the last row (+ drivable-area guidance). Paper-size GPU variants: configs/paper/.
+# this file itself is the last row (+ drivable-area and curvature guidance; ablation/paper_guidance.yaml:
+# the paper's drivable-area-only row). Paper-size GPU variants: configs/paper/.
 # Only what differs from the defaults of Lightning's Trainer and of each class is written here.
 seed_everything: 0
 trainer:

@@ -213,7 +213,7 @@ def test_guidance_delta_matches_hand_computed_update():
     x0 = torch.zeros(1, 8, 3)
     x0[..., 1] = 0.2
     ctx = GuidanceContext(batch=scenes(1), scene_index=torch.zeros(1, dtype=torch.long))
-    delta = p.guidance_delta(x0, ctx, step_j=3)
+    delta = p.guidance_delta(x0, ctx, 4, 5)  # the last of 5 sampler steps: j = 3 of K = 3
     # d cost / d y_norm = 2 (y_m - 0) * scale_y > 0 equally at every pose: unit-L2 over 8 xy entries
     want = torch.zeros(1, 8, 3)
     want[..., 1] = -0.05 * 1.0 / math.sqrt(8)

@@ -31,3 +31,8 @@ init_args:
         max_excess: 1.0
   guidance:
     - class_path: DrivableAreaGuidance   # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults)
+    # Not in the paper: the trained plans that break the curvature bound turn tighter than the
+    # 6 m radius at 1-3 m/s; this bends them back under it on the last sampler step, with its own
+    # ten steps of 0.01 (physical rate 8.4 % -> 0.2 %, PDMS -0.4 on the default run; docs/planner.md).
+    # configs/ablation/paper_guidance.yaml is the paper's drivable-area-only row.
+    - class_path: CurvatureGuidance

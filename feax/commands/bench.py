@@ -7,7 +7,7 @@ import json
 import platform
 import time
 from functools import partial
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Sequence, cast
 
 if TYPE_CHECKING:
     from feax.planner import DiffusionPlanner
@@ -20,7 +20,8 @@ milliseconds per call and per scene (median of --repeats after --warmup runs):
   encoder          scene encoder(s) + ego-status features, once per batch
   denoiser step    one network call (x 5 DDIM steps by default), and all steps together
   SDF build        the drivable-area SDF of every scene (OpenCV, once per sampling call)
-  guidance step    one drivable-area guidance update with the SDF cached (x guided steps)
+  guidance step    the last sampler step's guidance update (every operator), SDF cached;
+                   and all guided steps together
   planner total    planner.sample end to end (encoder, all steps, SDF, guidance)
   scorer           the NAVSIM v1 PDM score of the plan (float64), per batch
 
@@ -112,7 +113,8 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
     from feax.data.scene import load_scenes  # startup
     from feax.errors import FeaxError  # startup
     from feax.geometry.sdf import drivable_sdf_batch  # startup
-    from feax.guidance.base import GuidanceContext  # startup
+    from feax.guidance.base import GuidanceContext, GuidanceOperator  # startup
+    from feax.guidance.update import guided_steps  # startup
     from feax.scoring.pdm import PDMScorer  # startup
 
     device = torch.device(device_name)
@@ -138,7 +140,8 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
     # any operator with an SDF window (duck-typed: a plugin's too)
     drivable: list[Any] = [g for g in planner.guidance if hasattr(g, "window")]
     num_steps = len(planner.inference_timesteps)
-    num_guided = planner.guidance_schedule.num_guided_steps if len(planner.guidance) else 0
+    # the sampler steps some operator acts on (the planner's schedule and the operators' own)
+    steps = guided_steps(cast(Sequence[GuidanceOperator], list(planner.guidance)), planner.guidance_schedule, num_steps)
     results: dict[str, dict] = {}
     for B in batch_sizes:
         chosen = [scenes[i % len(scenes)] for i in range(B)]
@@ -156,13 +159,17 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
         if drivable:
             g = drivable[0]
             rows["SDF build"] = measure(partial(drivable_sdf_batch, batch, g.window, g.clip_m), repeats, warmup)
-        if num_guided:
+        if steps:
             context = GuidanceContext(batch=batch, scene_index=torch.arange(B, device=device))
             with torch.no_grad():
                 x0 = planner.normalizer.normalize(batch.expert_future.to(device).float()).clamp(-1, 1)
-            planner.guidance_delta(x0, context, num_guided)  # fills the SDF cache of this context
-            rows["guidance step"] = measure(partial(planner.guidance_delta, x0, context, num_guided), repeats, warmup)
-            rows["guidance (all guided steps)"] = rows["guidance step"] * num_guided
+            last = steps[-1]
+            planner.guidance_delta(x0, context, last, num_steps)  # fills the SDF cache of this context
+            per_step = [
+                measure(partial(planner.guidance_delta, x0, context, k, num_steps), repeats, warmup) for k in steps
+            ]
+            rows["guidance step"] = per_step[-1]  # the last step: every operator acts on it
+            rows["guidance (all guided steps)"] = sum(per_step)
         noise = planner.initial_noise(batch, 1, 0)
         rows["planner total"] = measure(partial(planner.sample, batch, 1, noise=noise), repeats, warmup)
         with torch.no_grad():
@@ -185,7 +192,7 @@ def latency_report(configs, ckpt, scene_paths, batch_sizes, repeats, warmup, dev
         "checkpoint": ckpt,
         "num_scenes": len(scenes),
         "inference_steps": num_steps,
-        "guided_steps": num_guided,
+        "guided_steps": len(steps),
         "repeats": repeats,
         "batch_sizes": results,
         "paper_gpu_ms_batch1": PAPER_MS,

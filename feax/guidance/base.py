@@ -42,11 +42,15 @@ class GuidanceOperator(nn.Module, ABC):
 
     Args:
         weight: multiplier of this operator's cost when several operators are summed.
+        schedule: this operator's own update schedule (`feax.guidance.update.GuidanceSchedule`),
+            applied alone after the operators that share the planner's; None (default): the
+            planner's `guidance_schedule`, jointly with the others (the paper's update).
     """
 
-    def __init__(self, weight: float = 1.0) -> None:
+    def __init__(self, weight: float = 1.0, schedule: Any = None) -> None:
         super().__init__()
         self.weight = float(weight)
+        self.schedule = schedule
 
     @abstractmethod
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:

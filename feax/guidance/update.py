@@ -18,7 +18,15 @@ from torch import Tensor
 
 from feax.guidance.base import GuidanceContext, GuidanceOperator
 
-__all__ = ["GuidanceSchedule", "guide", "guidance_cost", "normalise_gradient"]
+__all__ = [
+    "GuidanceSchedule",
+    "guide",
+    "guide_at_step",
+    "guidance_cost",
+    "guided_steps",
+    "is_guided",
+    "normalise_gradient",
+]
 
 
 @dataclass
@@ -151,3 +159,65 @@ def guide(
             grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
             x = (x - eta * normalise_gradient(grad, schedule)).clamp(-schedule.clamp, schedule.clamp)
     return x.to(dtype)
+
+
+def _groups(
+    operators: Sequence[GuidanceOperator], schedule: GuidanceSchedule
+) -> list[tuple[GuidanceSchedule, list[GuidanceOperator]]]:
+    """Operators without a schedule of their own together under `schedule`, then each other one alone."""
+    shared = [op for op in operators if op.schedule is None]
+    own = [(op.schedule, [op]) for op in operators if op.schedule is not None]
+    return ([(schedule, shared)] if shared else []) + own
+
+
+def guided_steps(operators: Sequence[GuidanceOperator], schedule: GuidanceSchedule, num_steps: int) -> list[int]:
+    """The sampler steps (0-based of `num_steps`) some operator acts on, under `schedule` or its own.
+
+    Example:
+        >>> guided_steps([], GuidanceSchedule(), 5)
+        []
+    """
+    groups = _groups(operators, schedule)
+    return [k for k in range(num_steps) if any(s.guided_index(k, num_steps) is not None for s, _ in groups)]
+
+
+def is_guided(operators: Sequence[GuidanceOperator], schedule: GuidanceSchedule) -> bool:
+    """Whether any operator acts on some sampler step (an operator and a schedule with K > 0)."""
+    return any(s.num_guided_steps > 0 for s, _ in _groups(operators, schedule))
+
+
+def guide_at_step(
+    x0_norm: Tensor,
+    operators: Sequence[GuidanceOperator],
+    context: GuidanceContext,
+    step: int,
+    num_steps: int,
+    schedule: GuidanceSchedule,
+    to_metres: Callable[[Tensor], Tensor] | None = None,
+) -> Tensor:
+    """Every operator's guidance at sampler step `step` (0-based of `num_steps`).
+
+    The operators that share `schedule` (the planner's) are guided jointly by :func:`guide`,
+    their gradients summed before the per-sample normalisation, as in the paper; an operator
+    with its own schedule is guided alone afterwards, on its own steps and step sizes (so a
+    correction that needs many small steps, like curvature, does not take the drivable-area
+    step size).
+
+    Args:
+        x0_norm: (N, H, 3) clamped predicted clean trajectory, normalised.
+        operators: guidance operators.
+        context: scenes, scene_index (N,), per-call cache.
+        step: the sampler step, 0-based.
+        num_steps: sampler steps of the chain.
+        schedule: the schedule of operators without their own.
+        to_metres: de-normaliser, as in :func:`guide`.
+
+    Returns:
+        (N, H, 3) guided trajectory, normalised (x0_norm itself where nothing acts at `step`).
+    """
+    x = x0_norm
+    for group_schedule, ops in _groups(operators, schedule):
+        j = group_schedule.guided_index(step, num_steps)
+        if j is not None:
+            x = guide(x, ops, context, j, group_schedule, to_metres)
+    return x

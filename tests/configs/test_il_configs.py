@@ -64,6 +64,7 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "x0.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature.yaml": {pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature_paper.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
+        "paper_guidance.yaml": {pl + "guidance"},
     }
     assert set(allowed) == set(ROWS)
     for row, keys in allowed.items():
