@@ -2,8 +2,10 @@
 objects' boxes at the planned times.
 
 Not in the paper: a second operator that shares the drivable-area barrier and the planner-side
-update (`feax.guidance.update.guide`), to show that operators sum. Object boxes come from the
-scene's logged futures (`agent_boxes` at 10 Hz), read at the planned pose times.
+update (`feax.guidance.update.guide`), to show that operators sum. Object boxes come either from
+the scene's logged futures (`agent_boxes` at 10 Hz, read at the planned pose times: an oracle,
+for experiments), or from a constant-velocity forecast of the t0 boxes (what a planner may know
+at t0, as PDM-Closed and the forecast selector use it: fair in evaluation).
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ from torch import Tensor
 
 from feax.geometry.boxes import box_corners
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
+from feax.guidance.update import GuidanceSchedule
 from feax.types import AGENT_DT, PACIFICA, POSE_DT
 
 Trigger = Literal["always", "near", "overlap"]
+Forecast = Literal["logged", "constant_velocity"]
 
 
 def _axes(heading: Tensor) -> Tensor:
@@ -84,6 +88,11 @@ class CollisionGuidance(GuidanceOperator):
         agent_types: object type codes to avoid (default: all; see `feax.types.AgentType`).
         pose_dt: seconds between planned poses (the first at pose_dt).
         agent_dt: seconds between the objects' future boxes (the first at 0).
+        forecast: where the objects are at the planned times: "logged" (their recorded futures:
+            an oracle) or "constant_velocity" (the t0 box moved by its t0 velocity, heading
+            kept; objects present at t0 only).
+        schedule: this operator's own update schedule (`GuidanceSchedule`); None (default):
+            the planner's, jointly with the other operators.
     """
 
     def __init__(
@@ -95,8 +104,13 @@ class CollisionGuidance(GuidanceOperator):
         agent_types: Sequence[int] | None = None,
         pose_dt: float = POSE_DT,
         agent_dt: float = AGENT_DT,
+        forecast: Forecast = "logged",
+        schedule: GuidanceSchedule | None = None,
     ) -> None:
-        super().__init__(weight)
+        super().__init__(weight, schedule)
+        if forecast not in ("logged", "constant_velocity"):
+            raise ValueError(f"CollisionGuidance.forecast must be 'logged' or 'constant_velocity', got {forecast!r}")
+        self.forecast = forecast
         if trigger not in ("always", "near", "overlap"):
             raise ValueError(f"CollisionGuidance.trigger must be 'always', 'near' or 'overlap', got {trigger!r}")
         if not temperature_m > 0:
@@ -126,11 +140,17 @@ class CollisionGuidance(GuidanceOperator):
             .clamp(max=T - 1)
         )
         steps = steps.to(x0.device)
-        boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, H, A, 5)
-        valid = (
-            batch.agent_valid.index_select(1, steps).index_select(0, idx)
-            & batch.agent_mask.index_select(0, idx)[:, None, :]
-        )
+        if self.forecast == "logged":
+            boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, H, A, 5)
+            valid = batch.agent_valid.index_select(1, steps).index_select(0, idx)
+        else:
+            t = torch.arange(1, H + 1, device=x0.device, dtype=torch.float32) * self.pose_dt  # (H,)
+            box0 = batch.agent_boxes[:, 0].index_select(0, idx).float()  # (N, A, 5)
+            vel = batch.agent_velocity.index_select(0, idx).float()  # (N, A, 2)
+            boxes = box0[:, None].repeat(1, H, 1, 1)
+            boxes[..., :2] = boxes[..., :2] + t[None, :, None, None] * vel[:, None]
+            valid = batch.agent_valid[:, 0].index_select(0, idx)[:, None, :].expand(N, H, -1)
+        valid = valid & batch.agent_mask.index_select(0, idx)[:, None, :]
         if self.agent_types is not None:
             keep = torch.isin(batch.agent_types, torch.tensor(self.agent_types, device=batch.agent_types.device))
             valid = valid & keep.index_select(0, idx)[:, None, :]

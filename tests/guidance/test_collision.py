@@ -133,3 +133,24 @@ def test_operators_sum():
     total = guidance_cost(plan, ops, ctx)
     torch.testing.assert_close(total, 2.0 * ops[0].cost(plan, ctx) + 0.5 * ops[1].cost(plan, ctx))
     assert (ops[0].cost(plan, ctx) > 0).all() and (ops[1].cost(plan, ctx) > 0).all()
+
+
+def test_constant_velocity_forecast_uses_only_the_t0_box_and_velocity():
+    # a car 20 m ahead at 3 m/s whose logged future brakes to a stop at t = 1 s
+    scene = straight_road_scene(agents=[AgentSpec(20.0, 0.0, speed=3.0, length=4.0, width=2.0)])
+    scene.agent_boxes[11:, 0, 0] = scene.agent_boxes[10, 0, 0]  # stopped from t = 1 s in the log
+    ego = straight_plan(0.0)[None]  # the ego stands at the origin (rear axle), heading 0
+    logged, _ = CollisionGuidance(forecast="logged").distances(ego, _ctx(scene))
+    cv, valid = CollisionGuidance(forecast="constant_velocity").distances(ego, _ctx(scene))
+    t = torch.arange(1, 9) * 0.5
+    ego_front = 1.461 + 5.176 / 2
+    # hand values: the gap between the ego's front and the car's rear, 20 + 3 t - 2 m ahead
+    torch.testing.assert_close(cv[0, :, 0], (20.0 + 3.0 * t - 2.0 - ego_front).float(), atol=1e-4, rtol=0)
+    assert valid.all()
+    torch.testing.assert_close(logged[0, 2:, 0], torch.full((6,), 20.0 + 3.0 - 2.0 - ego_front), atol=1e-4, rtol=0)
+    # an object that appears after t0 is unknown to the forecast, though it is in the log
+    scene.agent_valid[0, 0] = False
+    _, valid = CollisionGuidance(forecast="constant_velocity").distances(ego, _ctx(scene))
+    assert not valid.any()
+    with pytest.raises(ValueError, match="forecast"):
+        CollisionGuidance(forecast="oracle")
