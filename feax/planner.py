@@ -24,7 +24,7 @@ from feax.diffusion.schedules import NoiseSchedule, ScheduleName
 from feax.encoders.base import SceneEncoder
 from feax.encoders.ego import EGO_DIM, ego_status_features
 from feax.guidance.base import GuidanceContext, GuidanceOperator
-from feax.guidance.update import GuidanceSchedule, guide
+from feax.guidance.update import GuidanceSchedule, guide_at_step, is_guided
 from feax.regularisers.base import Regulariser
 from feax.samplers.base import Sampler
 from feax.samplers.ddim import DDIMSampler
@@ -295,7 +295,7 @@ class DiffusionPlanner(nn.Module):
         works on ordinary copies of its inputs, so `sample`, `rollout` and `chain_log_prob` all
         guide under ``Trainer(inference_mode=True)``.
         """
-        guided = guide and len(self.guidance) > 0 and self.guidance_schedule.num_guided_steps > 0
+        guided = guide and is_guided(cast(Sequence[GuidanceOperator], list(self.guidance)), self.guidance_schedule)
         if guided and torch.is_inference_mode_enabled():
             with torch.inference_mode(False):
                 return self._loop(
@@ -342,9 +342,8 @@ class DiffusionPlanner(nn.Module):
             t_vec = torch.full((B * G,), t, device=dev, dtype=torch.long)
             _, x0, _ = self.predict(x, t_vec, tokens, ego, mask)
             x0 = self._clamp(x0)
-            j = None if context is None else self.guidance_schedule.guided_index(k, len(ts))
-            if context is not None and j is not None:
-                x0 = x0 + self.guidance_delta(x0, context, j)
+            if context is not None:
+                x0 = x0 + self.guidance_delta(x0, context, k, len(ts))
             prev = None if chain is None else chain[:, :, k + 1].reshape(B * G, self.horizon, 3)
             noise_k = (
                 None if step_noise is None else step_noise[:, :, k].reshape(B * G, self.horizon, 3).to(dev, x.dtype)
@@ -362,7 +361,7 @@ class DiffusionPlanner(nn.Module):
             out["log_probs"] = torch.stack(log_probs, 1).reshape(B, G, len(ts))
         return out
 
-    def guidance_delta(self, x0: Tensor, context: GuidanceContext, step_j: int) -> Tensor:
+    def guidance_delta(self, x0: Tensor, context: GuidanceContext, step: int, num_steps: int) -> Tensor:
         """The FeaXDrive guidance correction of a normalised x0 estimate (feaxdrive.md section 5).
 
         The operators see x0 in metres (`feax.guidance.update.guide` de-normalises it through the
@@ -373,13 +372,14 @@ class DiffusionPlanner(nn.Module):
         Args:
             x0: (N, H, 3) clamped normalised estimate.
             context: scenes, row -> scene index and the per-call cache.
-            step_j: guided step j in 1..K.
+            step, num_steps: the sampler step (0-based) of a chain of num_steps; each schedule
+                (the planner's, an operator's own) maps it to its guided step j or to none.
 
         Returns:
-            (N, H, 3) delta to add to x0.
+            (N, H, 3) delta to add to x0 (zero where no operator acts at this step).
         """
-        operators = cast(Sequence[GuidanceOperator], list(self.guidance))
-        guided = guide(x0, operators, context, step_j, self.guidance_schedule, self.normalizer.denormalize)
+        ops = cast(Sequence[GuidanceOperator], list(self.guidance))
+        guided = guide_at_step(x0, ops, context, step, num_steps, self.guidance_schedule, self.normalizer.denormalize)
         return (guided - x0.detach()).to(x0.dtype)
 
     @torch.no_grad()
