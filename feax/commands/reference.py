@@ -29,19 +29,25 @@ def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | 
     import numpy as np  # startup
     import torch  # startup
 
-    from feax.data.scene import is_shard_file, read_scenes, scene_file_bytes  # startup
+    from feax.data.scene import read_scene_file, scene_file_bytes, shard_bytes_with_references  # startup
     from feax.scoring.pdm_closed import pdm_closed_trajectory  # startup
 
     torch.set_num_threads(1)
-    shard = is_shard_file(path)
-    scenes = read_scenes(path)
+    scenes, arrays = read_scene_file(path)
     todo = [i for i, s in enumerate(scenes) if overwrite or s.reference_trajectory is None]
     if not todo:
         return path, 0, None
     refs = pdm_closed_trajectory([scenes[i] for i in todo]).numpy().astype(np.float32)
-    for i, r in zip(todo, refs):
-        scenes[i].reference_trajectory = r
-    return path, len(todo), scene_file_bytes(scenes, shard)
+    if arrays is None:  # a single-scene file
+        scenes[0].reference_trajectory = refs[0]
+        return path, 1, scene_file_bytes(scenes, False)
+    # a shard: only its reference key changes (its other arrays were validated when read)
+    all_refs = np.full((len(scenes), refs.shape[1], 3), np.nan, np.float32)
+    for i, s in enumerate(scenes):
+        if s.reference_trajectory is not None:
+            all_refs[i] = s.reference_trajectory
+    all_refs[todo] = refs
+    return path, len(todo), shard_bytes_with_references(arrays, all_refs)
 
 
 def commit_file(path: str, data: bytes) -> None:

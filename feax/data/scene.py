@@ -279,6 +279,13 @@ def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> li
     Raises:
         SceneFormatError: naming file, token and key (`SceneLimitError` for a limit or range).
     """
+    return _read_scenes(path, limits)[0]
+
+
+def _read_scenes(
+    path: str | os.PathLike, limits: ReadLimits | None = None
+) -> tuple[list[Scene], dict[str, np.ndarray]]:
+    """`read_scenes` and the file's validated arrays (a shard's padded ones)."""
     path = Path(path)
     limits = limits or read_limits()
     arrays = _load_npz(path, limits)
@@ -298,7 +305,7 @@ def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> li
         if sc.token in seen:
             raise SceneFormatError(path, sc.token, "token", "duplicate token in file")
         seen.add(sc.token)
-    return scenes
+    return scenes, arrays
 
 
 def scene_files(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Path]:
@@ -367,6 +374,47 @@ def scene_file_bytes(scenes: Sequence[Scene], shard: bool) -> bytes:
     arrays = scenes[0].to_arrays()
     validate_arrays(arrays, None)
     return npz_bytes(arrays)
+
+
+def shard_bytes_with_references(arrays: dict[str, np.ndarray], references: np.ndarray) -> bytes:
+    """The bytes of a shard read with `read_scene_file` whose ``reference_trajectory`` is replaced.
+
+    The other arrays are written as read (they were validated then), so a shard that feax wrote
+    gives the bytes `write_shard` would give for its scenes with these references, without
+    unpadding, re-validating and re-padding every scene; only the new key is checked.
+
+    Args:
+        arrays: the shard's arrays (`read_scene_file`).
+        references: (S, 51, 3) float32 poses, NaN rows for the scenes without a reference.
+    """
+    num_scenes = int(np.asarray(arrays["token"]).shape[0])
+    ref = np.asarray(references, np.float32)
+    if ref.shape != (num_scenes, NUM_AGENT_STEPS, 3):
+        raise ValueError(f"references must be ({num_scenes}, {NUM_AGENT_STEPS}, 3), got {ref.shape}")
+    rows = np.isnan(ref).reshape(num_scenes, -1)
+    if not (rows.all(1) | ~rows.any(1)).all() or not np.isfinite(ref[~rows.all(1)]).all():
+        raise ValueError("references: a scene's poses must be all finite (or all NaN: no reference)")
+    lengths = {"centerline": arrays["num_centerline"], "route_lane_ids": arrays["num_route_lanes"]}
+    bad = _range_problem({"reference_trajectory": ref}, lengths, read_limits())
+    if bad:
+        raise (SceneLimitError if bad[3] else SceneFormatError)(None, str(np.asarray(arrays["token"])[bad[0]]), bad[1], bad[2])
+    out = {k: np.asarray(v) for k, v in arrays.items()}
+    if rows.all():
+        out.pop("reference_trajectory", None)
+    else:
+        out["reference_trajectory"] = ref
+    if "speed_limit" not in out:  # as `stack_shard`: NaN, the limit unknown
+        out["speed_limit"] = np.full(num_scenes, np.nan, np.float32)
+    cams = out.get("camera_paths")
+    if cams is not None and not any(cams.reshape(-1).tolist()):
+        del out["camera_paths"]  # no scene has camera paths (`stack_shard` writes none)
+    return npz_bytes(out)
+
+
+def read_scene_file(path: str | os.PathLike) -> tuple[list[Scene], dict[str, np.ndarray] | None]:
+    """`read_scenes` of one file and, for a shard, its validated padded arrays (else None)."""
+    scenes, arrays = _read_scenes(path)
+    return scenes, arrays if is_shard(arrays) else None
 
 
 def is_shard_file(path: str | os.PathLike) -> bool:

@@ -79,6 +79,12 @@ def _edge_chunks(polygons: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
     return edges, boxes
 
 
+def _rows(x: Tensor, idx: Tensor) -> Tensor:
+    """``x.index_select(0, idx)`` through a 2-D view (torch's row copy is several times faster
+    than its gather of 3-D rows)."""
+    return x.reshape(x.shape[0], -1).index_select(0, idx).view(-1, *x.shape[1:])
+
+
 def compact_mask(mask: Tensor) -> tuple[Tensor, Tensor]:
     """Per row, the indices of the True entries first (stable), cut to the longest row.
 
@@ -286,7 +292,7 @@ class PolygonIndex:
         if poly.numel():
             hb, xb, yb = h.index_select(0, b), x0.index_select(0, b), y0.index_select(0, b)
             gx = n_xy[:, 0].index_select(0, b)
-            e = self.edges.reshape(B * Pk, -1, 4).index_select(0, poly)  # (Nr, V', 4)
+            e = _rows(self.edges.reshape(B * Pk, -1, 4), poly)  # (Nr, V', 4)
             ax, ay, bx, by = e.unbind(-1)
             ys0 = (yb + j * hb - d)[:, None]
             ys1 = (yb + (j + 1) * hb + d)[:, None]
@@ -406,11 +412,11 @@ class PolygonIndex:
             colmap.scatter_(1, torch.where(pvalid, pidx, P), torch.arange(Pc, device=dev).expand(B, Pc).contiguous())
             c = colmap[:, :P].reshape(-1).index_select(0, b_of * P + e_poly.index_select(0, e))
             st = e_status.index_select(0, e)
-            use = c >= 0  # polygons outside `near` (or masked out) contain none of these points
-            pt, c, st = pt[use], c[use], st[use]
+            # polygons outside `near` (or masked out) contain none of these points; the
+            # statuses: 1 inside, 2 run the exact test
             flat_all = pt * Pc + c
-            res.view(-1)[flat_all[st == 1]] = True
-            flat = flat_all[st == 2]
+            res.view(-1)[flat_all[(st == 1) & (c >= 0)]] = True
+            flat = flat_all[(st == 2) & (c >= 0)]
             if flat.numel() == 0:
                 return res, cols
             bm = torch.div(flat, Pc, rounding_mode="floor")
@@ -442,7 +448,7 @@ class PolygonIndex:
             conv = self.convex.index_select(0, poly)
             ci = torch.nonzero(conv).squeeze(1)
             if ci.numel():
-                ax, ay, bx, by = self.convex_edges.index_select(0, poly.index_select(0, ci)).unbind(-1)  # (nc, VC)
+                ax, ay, bx, by = _rows(self.convex_edges, poly.index_select(0, ci)).unbind(-1)  # (nc, VC)
                 qc = q.index_select(0, ci)
                 x, y = qc[:, 0, None], qc[:, 1, None]
                 cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
@@ -466,10 +472,13 @@ class PolygonIndex:
         flat_chunk = poly.index_select(0, pair) * self.C + local
         cb = self.boxes.index_select(0, flat_chunk)  # (k, 4) xmin, xmax, ymin, ymax
         x, y = qx.index_select(0, pair), qy.index_select(0, pair)
-        keep = (cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)
-        near_point = (cb[:, 0] <= x)[keep]  # only chunks whose box holds the point can hold it on an edge
-        pair, flat_chunk, x, y = pair[keep], flat_chunk[keep], x[keep, None], y[keep, None]
-        ax, ay, bx, by = self.edges.index_select(0, flat_chunk).unbind(-1)  # (k, chunk)
+        keep = torch.nonzero((cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)).squeeze(1)
+        # only chunks whose box holds the point can hold it on an edge
+        near_point = cb[:, 0].index_select(0, keep) <= x.index_select(0, keep)
+        pair, flat_chunk = pair.index_select(0, keep), flat_chunk.index_select(0, keep)
+        x, y = x.index_select(0, keep)[:, None], y.index_select(0, keep)[:, None]
+        edges = _rows(self.edges, flat_chunk)  # (k, chunk, 4)
+        ax, ay, bx, by = edges.unbind(-1)  # (k, chunk)
         straddle = (ay > y) != (by > y)
         dy = by - ay
         safe_dy = torch.where(dy == 0, torch.ones_like(dy), dy)
@@ -480,7 +489,8 @@ class PolygonIndex:
         inside = count % 2 == 1
         sel = torch.nonzero(near_point).squeeze(1)
         if sel.numel():
-            ax, ay, bx, by, xs, ys = (v.index_select(0, sel) for v in (ax, ay, bx, by, x, y))
+            ax, ay, bx, by = _rows(edges, sel).unbind(-1)
+            xs, ys = x.index_select(0, sel), y.index_select(0, sel)
             cross = (bx - ax) * (ys - ay) - (by - ay) * (xs - ax)
             within = (
                 (xs >= torch.minimum(ax, bx))

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
 from feax.geometry.polygons import PolygonIndex, compact_mask
-from feax.geometry.polyline import project_to_polyline
+from feax.geometry.polyline import polyline_arc_length
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import StateIndex
 from feax.types import PACIFICA, AgentType, PolygonType, SceneBatch
@@ -413,9 +413,7 @@ def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
     c = torch.stack(
         [ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1
     )
-    proj = project_to_polyline(
-        c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask
-    ).arc_length
+    proj = polyline_arc_length(c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask)
     proj = proj.reshape(B, G, 2)
     return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
 

@@ -174,14 +174,24 @@ def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadOb
 
 
 def _leads(
-    bt: _LeadObjects, hits: Tensor, obj_prog: Tensor, maps: tuple, m: int, path_idx: Tensor, s_prev: Tensor, share: bool
+    bt: _LeadObjects,
+    hits: Tensor,
+    obj_prog: Tensor,
+    maps: tuple,
+    m: int,
+    path_idx: Tensor,
+    rows_paths: tuple[Tensor, Tensor, Tensor],
+    s_prev: Tensor,
+    share: bool,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """One leading-agent refresh.
 
     Args:
         hits: (B, 3, 26, N) corridor hits (collided objects removed), obj_prog: (B, 3, 26, N)
             centroid progress along each path; maps: forecast boxes (B, 26, N) each; m: map index;
-        path_idx: (B, P) path of each row; s_prev: (B, P, L) progress at the previous step;
+        path_idx: (B, P) path of each row; rows_paths: the rows' paths as `_interp` reads them
+            ((B * P, C) progress, (B * P, C, 3) states, (B * P,) counts);
+        s_prev: (B, P, L) progress at the previous step;
         share: navsim's proposal phase (one buffer per path shared in order) or the extension
             (a fresh buffer per proposal).
 
@@ -189,7 +199,8 @@ def _leads(
         x_lead, v_lead, l_r: (B, P, L).
     """
     B, P, L = s_prev.shape
-    gi = path_idx[..., None].expand(B, P, bt.N)
+    N = bt.N
+    gi = path_idx[..., None].expand(B, P, N)
     hit = hits[:, :, m].gather(1, gi)  # (B, P, N)
     prog = obj_prog[:, :, m].gather(1, gi)
     length = bt.length.gather(1, path_idx)[..., None].expand(B, P, L)
@@ -197,29 +208,34 @@ def _leads(
     any_ahead = ahead.any(-1)
     v_own = torch.zeros_like(s_prev)
     x_lead = length.clone()
-    if bool(any_ahead.any()):
-        rows = bt.progress[torch.arange(B)[:, None], path_idx].reshape(B * P, -1)
-        states = bt.paths[torch.arange(B)[:, None], path_idx].reshape(B * P, -1, 3)
-        n = bt.n[:, None].expand(B, P).reshape(-1)
-        pose = _interp(rows, states, n, s_prev.reshape(B * P, L)).reshape(B, P, L, 3)
-        eh = pose[..., 2]
+    flat = torch.nonzero(ahead.reshape(-1)).squeeze(1)
+    if flat.numel():
+        # the footprint distances of the (row, object) pairs ahead only, the nearest per row
+        # (first object on ties)
+        rows, states, n = rows_paths
+        pose = _interp(rows, states, n, s_prev.reshape(B * P, L)).reshape(B * P * L, 3)
+        r = torch.div(flat, N, rounding_mode="floor")  # (E,) flat (b, p, l)
+        o = flat - r * N
+        bo = torch.div(r, P * L, rounding_mode="floor") * N + o  # flat (b, object)
+        eh = pose[r, 2]
         ec, es = torch.cos(eh), torch.sin(eh)
-        ecx, ecy = pose[..., 0] + RAC * ec, pose[..., 1] + RAC * es
-        cx, cy, oc, os_, ohl, ohw, oh = (v[:, m][:, None, None, :] for v in maps)  # (B, 1, 1, N)
-        hl_e = torch.full_like(ecx, HL)[..., None]
-        hw_e = torch.full_like(ecx, HW)[..., None]
+        ecx, ecy = pose[r, 0] + RAC * ec, pose[r, 1] + RAC * es
+        cx, cy, oc, os_, ohl, ohw, oh = (v[:, m].reshape(-1)[bo] for v in maps)  # (E,)
         d = _box_box_distance(
-            (ecx[..., None], ecy[..., None], ec[..., None], es[..., None], hl_e, hw_e, eh[..., None]),
+            (ecx, ecy, ec, es, torch.full_like(ecx, HL), torch.full_like(ecx, HW), eh),
             (cx, cy, oc, os_, ohl, ohw, oh),
         )
-        d = torch.where(ahead, d, torch.full_like(d, float("inf")))
-        k = d.argmin(-1)  # first object on ties
-        dmin = d.gather(-1, k[..., None]).squeeze(-1)
-        x_lead = torch.where(any_ahead, s_prev + dmin, length)
-        heading = bt.boxes0[..., 2][:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
-        speed = bt.speed[:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
-        kind = bt.types[:, None, None, :].expand(B, P, L, bt.N).gather(-1, k[..., None]).squeeze(-1)
+        R = B * P * L
+        best = torch.full((R,), float("inf"), dtype=d.dtype).scatter_reduce(0, r, d, reduce="amin")
+        on = d == best[r]
+        k = torch.full((R,), N, dtype=torch.long).scatter_reduce(0, r[on], o[on], reduce="amin")
+        k = k.clamp(max=N - 1).reshape(B, P, L)  # rows without a lead: any object (unused)
+        x_lead = torch.where(any_ahead, s_prev + best.reshape(B, P, L), length)
+        heading = bt.boxes0[..., 2][:, None, None, :].expand(B, P, L, N).gather(-1, k[..., None]).squeeze(-1)
+        speed = bt.speed[:, None, None, :].expand(B, P, L, N).gather(-1, k[..., None]).squeeze(-1)
+        kind = bt.types[:, None, None, :].expand(B, P, L, N).gather(-1, k[..., None]).squeeze(-1)
         is_agent = (kind >= 0) & (kind <= AgentType.BICYCLE)
+        eh = pose[:, 2].reshape(B, P, L)
         rel = torch.atan2(torch.sin(heading - eh), torch.cos(heading - eh))
         v_own = torch.where(is_agent, speed * torch.cos(rel), torch.zeros_like(speed))
     free = ~any_ahead
@@ -254,9 +270,16 @@ def _unroll(bt: _LeadObjects, hits, obj_prog, maps, path_idx, target, s, v, lead
     """IDM unroll over `steps` (time indices); returns the progress and speed histories."""
     hist_s, hist_v = [], []
     x_lead, v_lead, l_r = lead
+    B, P = path_idx.shape
+    ar = torch.arange(B)[:, None]
+    rows_paths = (
+        bt.progress[ar, path_idx].reshape(B * P, -1),
+        bt.paths[ar, path_idx].reshape(B * P, -1, 3),
+        bt.n[:, None].expand(B, P).reshape(-1),
+    )
     for i in steps:
         if i % LEAD_REFRESH == 0:
-            x_lead, v_lead, l_r = _leads(bt, hits, obj_prog, maps, i // FORECAST_HOLD, path_idx, s, share)
+            x_lead, v_lead, l_r = _leads(bt, hits, obj_prog, maps, i // FORECAST_HOLD, path_idx, rows_paths, s, share)
         s, v = _idm_step(s, v, target, x_lead, v_lead, l_r)
         hist_s.append(s)
         hist_v.append(v)
