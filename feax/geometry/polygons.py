@@ -289,13 +289,38 @@ class PolygonIndex:
         b = torch.div(poly, Pk, rounding_mode="floor")
         k = poly - b * Pk
         status = torch.zeros(B * Gy * Gx * Pk, dtype=torch.int8, device=dev)
-        if poly.numel():
-            hb, xb, yb = h.index_select(0, b), x0.index_select(0, b), y0.index_select(0, b)
-            gx = n_xy[:, 0].index_select(0, b)
-            e = _rows(self.edges.reshape(B * Pk, -1, 4), poly)  # (Nr, V', 4)
-            ax, ay, bx, by = e.unbind(-1)
-            ys0 = (yb + j * hb - d)[:, None]
-            ys1 = (yb + (j + 1) * hb + d)[:, None]
+        Nr = poly.numel()
+        if Nr:
+            # (edge, row) pairs: each edge against the rows its y range (grown by the margin,
+            # and one row more each side against rounding) meets, within its polygon's rows;
+            # a pair where the edge does not meet the row adds nothing, so these pairs give the
+            # grid that every edge against every row of its polygon gives. The padding edges
+            # of a ring are zero-length copies at its first vertex: one of them stands for all
+            # (the boundary test counts "any", and a zero-length edge never crosses a row).
+            edges = self.edges.reshape(B * Pk, -1, 4)
+            Ve = edges.shape[1]
+            vid = torch.arange(Ve, device=dev)
+            use = (vid <= nv.flatten()[:, None]) & real.flatten()[:, None]  # (B * Pk, Ve)
+            ep, ev = torch.nonzero(use, as_tuple=True)
+            e = edges[ep, ev]  # (Ne, 4)
+            eb = torch.div(ep, Pk, rounding_mode="floor")
+            he, ye = h.index_select(0, eb), y0.index_select(0, eb)
+            e_lo = torch.minimum(e[:, 1], e[:, 3])
+            e_hi = torch.maximum(e[:, 1], e[:, 3])
+            jlo = torch.maximum(j0.flatten().index_select(0, ep), torch.floor((e_lo - d - ye) / he).long() - 1)
+            jhi = torch.minimum(j1.flatten().index_select(0, ep), torch.floor((e_hi + d - ye) / he).long() + 1)
+            n_rows = (jhi - jlo + 1).clamp(min=0)
+            pe = torch.repeat_interleave(torch.arange(ep.numel(), device=dev), n_rows)  # pair -> edge
+            start_e = torch.cumsum(n_rows, 0) - n_rows
+            jp = jlo.index_select(0, pe) + torch.arange(pe.numel(), device=dev) - start_e.index_select(0, pe)
+            pp = ep.index_select(0, pe)  # pair -> flat polygon
+            pr = first.index_select(0, pp) + jp - j0.flatten().index_select(0, pp)  # pair -> row of `poly`
+            bp = eb.index_select(0, pe)
+            hb, xb, yb = h.index_select(0, bp), x0.index_select(0, bp), y0.index_select(0, bp)
+            gx = n_xy[:, 0].index_select(0, bp)
+            ax, ay, bx, by = e.index_select(0, pe).unbind(-1)
+            ys0 = yb + jp * hb - d
+            ys1 = yb + (jp + 1) * hb + d
             dy = by - ay
             flat = dy == 0
             safe = torch.where(flat, torch.ones_like(dy), dy)
@@ -305,24 +330,24 @@ class PolygonIndex:
             t1 = ((ys1 - ay) / safe).clamp(0, 1)
             xa = torch.where(flat, ax, ax + t0 * (bx - ax))
             xb_ = torch.where(flat, bx, ax + t1 * (bx - ax))
-            hcol = hb[:, None]
-            c0 = torch.floor((torch.minimum(xa, xb_) - d - xb[:, None]) / hcol).long()
-            c1 = torch.floor((torch.maximum(xa, xb_) + d - xb[:, None]) / hcol).long()
-            meets = meets & (c1 >= 0) & (c0 <= gx[:, None] - 1)
+            c0 = torch.floor((torch.minimum(xa, xb_) - d - xb) / hb).long()
+            c1 = torch.floor((torch.maximum(xa, xb_) + d - xb) / hb).long()
+            meets = meets & (c1 >= 0) & (c0 <= gx - 1)
             c0 = c0.clamp(0, Gx - 1)
             c1 = c1.clamp(-1, Gx - 1)
-            diff = torch.zeros(poly.numel(), Gx + 1, dtype=torch.int32, device=dev)
+            diff = torch.zeros(Nr * (Gx + 1), dtype=torch.int32, device=dev)
             one = meets.to(torch.int32)
-            diff.scatter_add_(1, c0, one)
-            diff.scatter_add_(1, c1 + 1, -one)
-            boundary = torch.cumsum(diff, 1)[:, :Gx] > 0  # (Nr, Gx)
+            diff.index_add_(0, pr * (Gx + 1) + c0, one)
+            diff.index_add_(0, pr * (Gx + 1) + c1 + 1, -one)
+            boundary = torch.cumsum(diff.view(Nr, Gx + 1), 1)[:, :Gx] > 0  # (Nr, Gx)
             # crossings of the row's centre line (the exact test's half-open rule), by column
-            yc = (yb + (j + 0.5) * hb)[:, None]
+            yc = yb + (jp + 0.5) * hb
             straddle = (ay > yc) != (by > yc)
             xc = ax + (yc - ay) * (bx - ax) / safe
-            cc = torch.floor((xc - xb[:, None]) / hcol).clamp(-1, Gx).long()
-            cross = torch.zeros(poly.numel(), Gx + 2, dtype=torch.int32, device=dev)
-            cross.scatter_add_(1, cc + 1, straddle.to(torch.int32))
+            cc = torch.floor((xc - xb) / hb).clamp(-1, Gx).long()
+            cross = torch.zeros(Nr * (Gx + 2), dtype=torch.int32, device=dev)
+            cross.index_add_(0, pr * (Gx + 2) + cc + 1, straddle.to(torch.int32))
+            cross = cross.view(Nr, Gx + 2)
             right = torch.flip(torch.cumsum(torch.flip(cross, [1]), 1), [1])[:, 2:]  # crossings in later columns
             st = torch.where(boundary, 2, (right % 2).to(torch.int32)).to(torch.int8)  # (Nr, Gx)
             cols = torch.arange(Gx, device=dev)
