@@ -123,11 +123,14 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     polys = batch.polygons.to(dtype)
     types = batch.polygon_types
     corner_pts = torch.stack([px, py], -1).reshape(B, G * T * 4, 2)
-    # the footprint corners bound every query point (centre, rear axle)
+    # the footprint corners bound every query point (centre, rear axle); 0.5 m cells leave fewer
+    # pairs to the exact test than 1 m ones and were faster on PDM-Closed's proposals (equal on
+    # the dense bench)
     index = PolygonIndex(
         polys,
         torch.where(batch.polygon_mask, batch.polygon_num_vertices, 0),
         region=(corner_pts.amin(1), corner_pts.amax(1)),
+        grid_cell=0.5,
     )
     corners, pidx = index.contains(corner_pts, batch.polygon_mask)
     corners = corners.reshape(B, G, T, 4, -1)

@@ -270,7 +270,7 @@ def _shard_scenes(
     return scenes, drafts, reasons
 
 
-def add_reference(scenes: list[Scene], batch: int = 64) -> None:
+def add_reference(scenes: list[Scene], batch: int = 32) -> None:
     """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, `batch` scenes per batched call
     (the result does not depend on it; one scene at a time is about 5x slower per scene)."""
     if not scenes:

@@ -384,14 +384,15 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
 
 
 def pdm_closed_trajectory(
-    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 64
+    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 32
 ) -> Tensor:
     """PDM-Closed reference poses.
 
     Args:
         scenes: one Scene, a list of scenes, or a SceneBatch (its padded arrays are unpadded
             per scene first).
-        chunk: scenes planned per batched call (results do not depend on it).
+        chunk: scenes planned per batched call, grouped by their polygon sizes (results do not
+            depend on either).
 
     Returns:
         (51, 3) for one Scene, else (B, 51, 3): rear-axle poses (x, y, heading) at t = 0 .. 5 s.
@@ -404,11 +405,14 @@ def pdm_closed_trajectory(
         scene_list = batch_to_scenes(scenes)
     else:
         scene_list = list(scenes)
-    out = (
-        torch.cat([pdm_closed(scene_list[i : i + chunk], dtype).trajectory for i in range(0, len(scene_list), chunk)])
-        if scene_list
-        else torch.zeros(0, NUM_TRAJECTORY_STEPS + 1, 3, dtype=dtype)
-    )
+    out = torch.zeros(len(scene_list), NUM_TRAJECTORY_STEPS + 1, 3, dtype=dtype)
+    # chunks of scenes of similar size: each chunk's tensors are padded to its largest polygon
+    # set (rings x the longest ring), which the area flags and the grid pay for
+    size = [s.num_polygons * int(np.diff(s.polygon_offsets).max(initial=0)) for s in scene_list]
+    order = np.argsort(size, kind="stable")
+    for i in range(0, len(scene_list), chunk):
+        idx = order[i : i + chunk]
+        out[torch.from_numpy(idx)] = pdm_closed([scene_list[j] for j in idx], dtype).trajectory
     return out[0] if single else out
 
 
