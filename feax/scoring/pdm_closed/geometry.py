@@ -265,8 +265,18 @@ def _corridor_hits(
             qi, si = qi[real], si[real]
             ra = r_e[qi]
             a, b = a_all[ra, si], b_all[ra, si]
-            d = _segment_box(a[:, 0], a[:, 1], b[:, 0], b[:, 1], ocx[qi], ocy[qi], oc[qi], os_[qi], ohl[qi], ohw[qi])
-            count = torch.zeros(e.numel(), dtype=torch.long, device=dev).index_add_(0, qi, (d <= radius).long())
+            # the segment's distance to the box centre decides most pairs: beyond the radius
+            # plus the box's circumradius it misses, within the radius plus the box's inner
+            # radius it meets (margins of 1e-6 m, far above rounding); the exact segment-box
+            # distance for the others
+            dc = _point_segment_distance(ocx[qi], ocy[qi], a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+            meets = dc < radius + torch.minimum(ohl, ohw)[qi] - 1e-6
+            unsure = torch.nonzero(~meets & (dc <= radius + orad[qi] + 1e-6)).squeeze(1)
+            if unsure.numel():
+                u, au, bu = qi[unsure], a[unsure], b[unsure]
+                d = _segment_box(au[:, 0], au[:, 1], bu[:, 0], bu[:, 1], ocx[u], ocy[u], oc[u], os_[u], ohl[u], ohw[u])
+                meets[unsure] = d <= radius
+            count = torch.zeros(e.numel(), dtype=torch.long, device=dev).index_add_(0, qi, meets.long())
             inside = count > 0
         # square caps: rectangles of depth `radius` beyond both ends, along the end segments
         last = (n_e - 1).clamp(min=1)
