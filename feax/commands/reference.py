@@ -47,7 +47,7 @@ def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | 
         if s.reference_trajectory is not None:
             all_refs[i] = s.reference_trajectory
     all_refs[todo] = refs
-    return path, len(todo), shard_bytes_with_references(arrays, all_refs)
+    return path, len(todo), shard_bytes_with_references(arrays, all_refs, source=path)
 
 
 def commit_file(path: str, data: bytes) -> None:

@@ -110,9 +110,7 @@ def polyline_arc_length(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     ax, ay, sx, sy = a[..., 0], a[..., 1], seg[..., 0], seg[..., 1]
     seg_len2 = sx * sx + sy * sy  # (B, S)
     seg_len = seg_len2.clamp_min(0).sqrt()
-    valid = (
-        torch.ones(B, S, dtype=torch.bool, device=dev) if mask is None else mask[:, :-1] & mask[:, 1:]
-    )  # (B, S)
+    valid = torch.ones(B, S, dtype=torch.bool, device=dev) if mask is None else mask[:, :-1] & mask[:, 1:]  # (B, S)
     pad = (-S) % chunk
     NC = (S + pad) // chunk
     inf = torch.full((B, pad), float("inf"), dtype=dtype, device=dev)

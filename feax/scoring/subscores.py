@@ -416,7 +416,9 @@ def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
     c = torch.stack(
         [ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1
     )
-    proj = polyline_arc_length(c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask)
+    proj = polyline_arc_length(
+        c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask
+    )
     proj = proj.reshape(B, G, 2)
     return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
 
