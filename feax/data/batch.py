@@ -20,13 +20,14 @@ __all__ = ["collate_scenes", "uncollate"]
 
 
 def _pad_stack(arrs: Sequence[np.ndarray], axis: int, size: int | None = None, value: float = 0) -> np.ndarray:
+    """Stack arrays padded with `value` along `axis` to the longest (at least `size`, 1)."""
     n = max([a.shape[axis] for a in arrs] + [size or 0, 1])
-    out = []
-    for a in arrs:
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (0, n - a.shape[axis])
-        out.append(np.pad(a, pad, constant_values=value))
-    return np.stack(out)
+    shape = list(arrs[0].shape)
+    shape[axis] = n
+    out = np.full((len(arrs), *shape), value, dtype=np.result_type(*arrs))
+    for i, a in enumerate(arrs):
+        out[(i,) + (slice(None),) * axis + (slice(0, a.shape[axis]),)] = a
+    return out
 
 
 def collate_scenes(scenes: Sequence[Scene], extras: Sequence[dict[str, np.ndarray]] | None = None) -> SceneBatch:

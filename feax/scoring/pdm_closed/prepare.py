@@ -66,18 +66,37 @@ class _ScenePrep:
     collided: np.ndarray  # (n,) bool
 
 
+def _unwrap(p: np.ndarray) -> np.ndarray:
+    """``np.unwrap(p)`` of a 1-D float64 array (numpy's operations, without its generic set-up)."""
+    dd = np.diff(p)
+    ddmod = np.mod(dd + math.pi, 2 * math.pi) - math.pi
+    ddmod[(ddmod == -math.pi) & (dd > 0)] = math.pi
+    ph_correct = ddmod - dd
+    ph_correct[np.abs(dd) < math.pi] = 0
+    up = p.copy()
+    up[1:] = p[1:] + ph_correct.cumsum()
+    return up
+
+
+_IS_AGENT = np.isin(np.arange(len(AgentType.NAMES)), AgentType.AGENTS)
+_IS_STATIC = np.isin(np.arange(len(AgentType.NAMES)), AgentType.STATIC)
+
+
 def _paths(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """Centerline and its offsets as PDMPaths: (3, C, 3) states and (3, C) progress."""
     c = np.asarray(scene.centerline, np.float64)
     x, y, h = c[:, 0], c[:, 1], c[:, 2]
-    states = [np.stack([x, y, h], -1)]
-    for off in LATERAL_OFFSETS:  # parallel_discrete_path
-        th = h + HALF_PI
-        states.append(np.stack([x + np.cos(th) * off, y + np.sin(th) * off, h], -1))
-    paths = np.stack(states)
-    steps = np.linalg.norm(np.diff(paths[..., :2], axis=1), axis=-1)  # calculate_progress, per path
-    progress = np.cumsum(np.concatenate([np.zeros((len(paths), 1)), steps], 1), axis=1, dtype=np.float64)
-    paths[..., 2] = np.unwrap(paths[..., 2], axis=1)
+    paths = np.empty((NUM_PATHS, len(c), 3))
+    paths[0, :, 0], paths[0, :, 1] = x, y
+    th = h + HALF_PI
+    for i, off in enumerate(LATERAL_OFFSETS, 1):  # parallel_discrete_path
+        paths[i, :, 0] = x + np.cos(th) * off
+        paths[i, :, 1] = y + np.sin(th) * off
+    d = np.diff(paths[..., :2], axis=1)
+    steps = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])  # calculate_progress (np.linalg.norm), per path
+    progress = np.zeros((NUM_PATHS, len(c)))
+    np.cumsum(steps, axis=1, out=progress[:, 1:])
+    paths[..., 2] = _unwrap(h)  # the offsets share the centerline's headings
     return paths, progress
 
 
@@ -97,7 +116,9 @@ def _substring(
         pts = np.concatenate(
             [_geos_interpolate(path_line, s, start)[None], mid, _geos_interpolate(path_line, s, end)[None]]
         )
-    keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0, axis=1)])
+    keep = np.ones(len(pts), bool)
+    moved = pts[1:] != pts[:-1]
+    np.logical_or(moved[:, 0], moved[:, 1], out=keep[1:])
     return pts[keep]
 
 
@@ -126,7 +147,7 @@ def _forecast(scene: Scene) -> tuple[np.ndarray, ...]:
     idx, b0, dist = idx[near], b0[near], dist[near]
     types = scene.agent_types[idx].astype(np.int64)
     order = []
-    static = np.nonzero(np.isin(types, AgentType.STATIC))[0]
+    static = np.nonzero(_IS_STATIC[types])[0]
     order.append(static[np.argsort(dist[static], kind="stable")[:STATIC_CAP]])
     for t, cap in DYNAMIC_CAPS:
         sel = np.nonzero(types == t)[0]
@@ -134,7 +155,7 @@ def _forecast(scene: Scene) -> tuple[np.ndarray, ...]:
     keep = np.concatenate(order).astype(np.int64)
     idx, b0, types = idx[keep], b0[keep], types[keep]
     vel = scene.agent_velocity[idx].astype(np.float64)
-    agent = np.isin(types, AgentType.AGENTS)
+    agent = _IS_AGENT[types]
     speed = np.where(agent, np.hypot(vel[:, 0], vel[:, 1]), 0.0)
     forward = np.abs(normalize_angle_np(b0[:, 2] - np.arctan2(vel[:, 1], vel[:, 0]))) < HALF_PI
     track_heading = np.where(forward, b0[:, 2], normalize_angle_np(b0[:, 2] + math.pi))
