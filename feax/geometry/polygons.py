@@ -288,7 +288,6 @@ class PolygonIndex:
         j = j0.flatten().index_select(0, poly) + torch.arange(poly.numel(), device=dev) - first.index_select(0, poly)
         b = torch.div(poly, Pk, rounding_mode="floor")
         k = poly - b * Pk
-        status = torch.zeros(B * Gy * Gx * Pk, dtype=torch.int8, device=dev)
         Nr = poly.numel()
         if Nr:
             # (edge, row) pairs: each edge against the rows its y range (grown by the margin,
@@ -335,30 +334,66 @@ class PolygonIndex:
             meets = meets & (c1 >= 0) & (c0 <= gx - 1)
             c0 = c0.clamp(0, Gx - 1)
             c1 = c1.clamp(-1, Gx - 1)
-            diff = torch.zeros(Nr * (Gx + 1), dtype=torch.int32, device=dev)
-            one = meets.to(torch.int32)
-            diff.index_add_(0, pr * (Gx + 1) + c0, one)
-            diff.index_add_(0, pr * (Gx + 1) + c1 + 1, -one)
-            boundary = torch.cumsum(diff.view(Nr, Gx + 1), 1)[:, :Gx] > 0  # (Nr, Gx)
+            # each row keeps only the columns of its polygon's box (grown by twice the margin):
+            # outside them no edge meets a cell and the crossings to the right are all or none
+            # of the row's (an even count), so the status there is "outside"
+            bpoly = torch.div(poly, Pk, rounding_mode="floor")
+            hr, xr = h.index_select(0, bpoly), x0.index_select(0, bpoly)
+            i0 = (
+                torch.floor((self.pmin[..., 0].flatten().index_select(0, poly) - 2 * d - xr) / hr)
+                .long()
+                .clamp(0, Gx - 1)
+            )
+            i1 = torch.floor((self.pmax[..., 0].flatten().index_select(0, poly) + 2 * d - xr) / hr).long()
+            W = (i1.clamp(max=Gx - 1) - i0 + 1).clamp(min=0)  # (Nr,) columns per row
+            # boundary: +1 / -1 at the ends of each edge's column range, W + 1 slots per row
+            base_b = torch.cumsum(W + 1, 0) - (W + 1)
+            i0p, Wp = i0.index_select(0, pr), W.index_select(0, pr)
+            lc0 = (c0 - i0p).clamp(min=0).minimum(Wp)
+            lc1 = (c1 + 1 - i0p).clamp(min=0).minimum(Wp)
+            one = (meets & (lc1 > lc0)).to(torch.int32)
+            diff = torch.zeros(int((W + 1).sum()), dtype=torch.int32, device=dev)
+            bb = base_b.index_select(0, pr)
+            diff.index_add_(0, bb + lc0, one)
+            diff.index_add_(0, bb + lc1, -one)
+            q = torch.cumsum(diff, 0)  # each row's +1 / -1 cancel within its slots
             # crossings of the row's centre line (the exact test's half-open rule), by column
+            # (slot 0: left of the row's columns, slot W + 1: right of them)
             yc = yb + (jp + 0.5) * hb
             straddle = (ay > yc) != (by > yc)
             xc = ax + (yc - ay) * (bx - ax) / safe
             cc = torch.floor((xc - xb) / hb).clamp(-1, Gx).long()
-            cross = torch.zeros(Nr * (Gx + 2), dtype=torch.int32, device=dev)
-            cross.index_add_(0, pr * (Gx + 2) + cc + 1, straddle.to(torch.int32))
-            cross = cross.view(Nr, Gx + 2)
-            right = torch.flip(torch.cumsum(torch.flip(cross, [1]), 1), [1])[:, 2:]  # crossings in later columns
-            st = torch.where(boundary, 2, (right % 2).to(torch.int32)).to(torch.int8)  # (Nr, Gx)
-            cols = torch.arange(Gx, device=dev)
-            idx = (((b * Gy + j) * Gx)[:, None] + cols) * Pk + k[:, None]
-            status[idx.flatten()] = st.flatten()
+            base_c = torch.cumsum(W + 2, 0) - (W + 2)
+            slot = (cc - i0p).clamp(min=-1).minimum(Wp) + 1
+            cross = torch.zeros(int((W + 2).sum()), dtype=torch.int32, device=dev)
+            cross.index_add_(0, base_c.index_select(0, pr) + slot, straddle.to(torch.int32))
+            pc = torch.cumsum(cross, 0)
+            # the (row, column) cells: boundary, else the parity of the crossings to the right
+            rr = torch.repeat_interleave(torch.arange(Nr, device=dev), W)
+            col = torch.arange(rr.numel(), device=dev) - (torch.cumsum(W, 0) - W).index_select(0, rr)
+            bnd = q.index_select(0, base_b.index_select(0, rr) + col) > 0
+            end = base_c + W + 1
+            right = pc.index_select(0, end.index_select(0, rr)) - pc.index_select(
+                0, base_c.index_select(0, rr) + col + 1
+            )
+            st = torch.where(bnd, 2, (right % 2).to(torch.int32)).to(torch.int8)
+            nz = torch.nonzero(st).squeeze(1)
+            rr, st = rr.index_select(0, nz), st.index_select(0, nz)
+            cell_of = (
+                (b.index_select(0, rr) * Gy + j.index_select(0, rr)) * Gx
+                + i0.index_select(0, rr)
+                + col.index_select(0, nz)
+            )
+            e_poly = k.index_select(0, rr)
+            order = torch.argsort(cell_of * Pk + e_poly)  # cell order, then polygon order
+            cell_of, e_poly, st = cell_of[order], e_poly[order], st[order]
+        else:
+            cell_of = torch.zeros(0, dtype=torch.long, device=dev)
+            e_poly, st = cell_of.clone(), torch.zeros(0, dtype=torch.int8, device=dev)
         # per cell, its (polygon, status) entries that are not "outside", in cell order
-        nz = torch.nonzero(status).squeeze(1)
-        cell_of = torch.div(nz, Pk, rounding_mode="floor")
         counts = torch.bincount(cell_of, minlength=B * Gy * Gx)
         start = torch.cumsum(counts, 0) - counts
-        self.grid = (counts, start, nz - cell_of * Pk, status.index_select(0, nz), x0, y0, h, n_xy, Gx, Gy)
+        self.grid = (counts, start, e_poly, st, x0, y0, h, n_xy, Gx, Gy)
 
     def _grid_cells(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """(B, M, 2) points -> (B * M,) flat cell index and (B * M,) bool "inside the grid"."""
