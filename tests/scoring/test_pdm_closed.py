@@ -75,3 +75,23 @@ def test_feax_reference_fills_files_and_shards(tmp_path):
     mtime = (tmp_path / "one.npz").stat().st_mtime_ns
     assert main(["reference", str(tmp_path / "one.npz")]) == 0
     assert (tmp_path / "one.npz").stat().st_mtime_ns == mtime  # nothing to do: not rewritten
+
+
+def test_feax_reference_of_a_shard_equals_pdm_closed_one_scene_at_a_time(tmp_path):
+    """The batched run (chunks grouped by size, only the shard's reference key rewritten) gives
+    each scene the reference it gets alone, and the file `write_shard` writes for them."""
+    from pathlib import Path
+
+    from feax.data.scene import npz_bytes, stack_shard
+
+    fixture = Path(__file__).parents[1] / "fixtures" / "pdm-closed-navsim" / "scenes.npz"
+    scenes = read_scenes(fixture)[::9][:14]  # synthetic and conformance scenes of many sizes
+    for s in scenes:
+        s.reference_trajectory = None
+    path = write_shard(tmp_path / "shard.npz", scenes)
+    assert main(["reference", str(path), "--workers", "1"]) == 0
+    for s, got in zip(scenes, read_scenes(path)):
+        alone = pdm_closed_trajectory(s).numpy().astype(np.float32)
+        np.testing.assert_array_equal(got.reference_trajectory, alone)
+        s.reference_trajectory = alone
+    assert path.read_bytes() == npz_bytes(stack_shard(scenes))
