@@ -173,13 +173,13 @@ def _score_batch(task: tuple) -> tuple[list[dict], int, int]:
         labels.append((PDM_CLOSED, "pdm_closed"))
     props = torch.cat([p.to(torch.float64) for p in parts], 1)
     res = scorer.score(batch, props)
-    cols = {k: getattr(res, k).cpu().numpy() for k in SCORES}
+    cols = {k: getattr(res, k).cpu().double().tolist() for k in SCORES}  # (B, G) nested lists of floats
     rows = []
     for b, scene in enumerate(scenes):
         for g, (idx, label) in enumerate(labels):
             name = label if label is not None else (names[b][idx] if names is not None else "")
             row = {"token": scene.token, "proposal": idx, "name": name, "reference": kinds[b]}
-            row.update({k: float(cols[k][b, g]) for k in SCORES})
+            row.update({k: cols[k][b][g] for k in SCORES})
             rows.append(row)
     return rows, int(res.failed.sum()), computed
 
