@@ -83,7 +83,12 @@ def project_to_polyline(points: Tensor, polyline: Tensor, mask: Tensor | None = 
     return PolylineProjection(arc_length=arc, lateral=lateral, distance=dist, tangent=tangent, segment=idx)
 
 
-def polyline_arc_length(points: Tensor, polyline: Tensor, mask: Tensor | None = None, chunk: int = 16) -> Tensor:
+_DENSE_PAIRS = 100_000
+
+
+def polyline_arc_length(
+    points: Tensor, polyline: Tensor, mask: Tensor | None = None, chunk: int = 16, dense_pairs: int = _DENSE_PAIRS
+) -> Tensor:
     """``project_to_polyline(points, polyline, mask).arc_length``, bit for bit, from the segments
     near each point only.
 
@@ -95,13 +100,16 @@ def polyline_arc_length(points: Tensor, polyline: Tensor, mask: Tensor | None = 
 
     Args:
         points: (B, M, 2); polyline: (B, L, 2) padded at the end; mask: (B, L) bool valid vertices.
+        chunk: segments per box; dense_pairs: at most this many (point, segment) pairs are
+            evaluated densely (`project_to_polyline`), where that is cheaper.
 
     Returns:
         (B, M) arc length, metres (0 on a polyline without a valid segment).
     """
     B, M, _ = points.shape
     L = polyline.shape[1]
-    if L < 2 or M == 0 or not bool(torch.isfinite(points).all()):
+    # below about 1e5 (point, segment) pairs the dense evaluation costs less than the pruning
+    if L < 2 or B * M * (L - 1) <= dense_pairs or M == 0 or not bool(torch.isfinite(points).all()):
         return project_to_polyline(points, polyline, mask).arc_length
     dev, dtype = points.device, points.dtype
     S = L - 1

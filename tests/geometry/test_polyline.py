@@ -59,7 +59,7 @@ def test_arc_length_from_near_segments_equals_the_dense_projection_bit_for_bit()
         p, ln = torch.from_numpy(pts), torch.from_numpy(line)
         for m in (None, mask):
             want = project_to_polyline(p, ln, m).arc_length
-            got = polyline_arc_length(p, ln, m, chunk=int(rng.choice([1, 4, 16])))
+            got = polyline_arc_length(p, ln, m, chunk=int(rng.choice([1, 4, 16])), dense_pairs=0)
             assert (
                 torch.equal(want, got)
                 or (torch.isnan(want) == torch.isnan(got)).all()
