@@ -29,7 +29,8 @@ def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | 
     import numpy as np  # startup
     import torch  # startup
 
-    from feax.data.scene import read_scene_file, scene_file_bytes, shard_bytes_with_references  # startup
+    from feax.data.scene import read_scene_file, scene_file_bytes  # startup
+    from feax.data.shard_rewrite import shard_bytes_with_references  # startup
     from feax.scoring.pdm_closed import pdm_closed_trajectory  # startup
 
     torch.set_num_threads(1)

@@ -12,14 +12,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from feax.data.scene import (
-    npz_bytes,
-    read_scene_file,
-    read_scenes,
-    shard_bytes_with_references,
-    stack_shard,
-    write_shard,
-)
+from feax.data.scene import npz_bytes, read_scene_file, read_scenes, stack_shard, write_shard
+from feax.data.shard_rewrite import shard_bytes_with_references
 from feax.testing import AgentSpec, straight_road_scene
 
 
