@@ -279,6 +279,13 @@ def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> li
     Raises:
         SceneFormatError: naming file, token and key (`SceneLimitError` for a limit or range).
     """
+    return _read_scenes(path, limits)[0]
+
+
+def _read_scenes(
+    path: str | os.PathLike, limits: ReadLimits | None = None
+) -> tuple[list[Scene], dict[str, np.ndarray]]:
+    """`read_scenes` and the file's validated arrays (a shard's padded ones)."""
     path = Path(path)
     limits = limits or read_limits()
     arrays = _load_npz(path, limits)
@@ -298,7 +305,7 @@ def read_scenes(path: str | os.PathLike, limits: ReadLimits | None = None) -> li
         if sc.token in seen:
             raise SceneFormatError(path, sc.token, "token", "duplicate token in file")
         seen.add(sc.token)
-    return scenes
+    return scenes, arrays
 
 
 def scene_files(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Path]:
@@ -367,6 +374,13 @@ def scene_file_bytes(scenes: Sequence[Scene], shard: bool) -> bytes:
     arrays = scenes[0].to_arrays()
     validate_arrays(arrays, None)
     return npz_bytes(arrays)
+
+
+def read_scene_file(path: str | os.PathLike) -> tuple[list[Scene], dict[str, np.ndarray] | None]:
+    """`read_scenes` of one file and, for a shard, its validated padded arrays (else None; what
+    `feax.data.shard_rewrite.shard_bytes_with_references` rewrites)."""
+    scenes, arrays = _read_scenes(path)
+    return scenes, arrays if is_shard(arrays) else None
 
 
 def is_shard_file(path: str | os.PathLike) -> bool:

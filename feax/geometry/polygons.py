@@ -7,8 +7,9 @@ from typing import Literal, overload
 import torch
 from torch import Tensor
 
+from feax.geometry.polygon_grid import GRID_MARGIN, _rows, build_grid  # noqa: F401  (GRID_MARGIN: documented here)
+
 _DENSE_LIMIT = 200_000  # M * P * V above which the bounding-box-pruned version is used
-GRID_MARGIN = 1e-6  # m: cells are grown by this before the edge test (far above float64 rounding at map scale)
 
 
 def points_in_polygons(points: Tensor, polygons: Tensor, polygon_mask: Tensor | None = None) -> Tensor:
@@ -260,74 +261,8 @@ class PolygonIndex:
             self._build_grid(region, nv, grid_cell, grid_max)
 
     def _build_grid(self, region: tuple[Tensor, Tensor], nv: Tensor, cell: float, max_cells: int) -> None:
-        """Per scene, the cell status of every kept polygon: (B, Gy, Gx, Pk) int8 (see the class doc)."""
-        B, Pk = self.shape
-        dev = self.pmin.device
-        dtype = self.pmin.dtype
-        d = GRID_MARGIN
-        lo = region[0].to(dtype) - 2 * d
-        hi = region[1].to(dtype) + 2 * d
-        ext = (hi - lo).clamp(min=0)
-        h = torch.maximum(torch.full((B,), cell, dtype=dtype, device=dev), ext.amax(-1) / (max_cells - 1))  # (B,)
-        n_xy = (torch.floor(ext / h[:, None]).long() + 1).clamp(max=max_cells)  # (B, 2) cells per axis
-        Gx, Gy = int(n_xy[:, 0].max()), int(n_xy[:, 1].max())
-        x0, y0 = lo[:, 0], lo[:, 1]
-        # rows: (scene, polygon, cell row) for the cell rows that meet the polygon's box
-        real = nv > 0
-        j0 = torch.floor((self.pmin[..., 1] - d - y0[:, None]) / h[:, None]).long().clamp(min=0)
-        j1 = torch.minimum(torch.floor((self.pmax[..., 1] + d - y0[:, None]) / h[:, None]).long(), n_xy[:, 1:2] - 1)
-        count = torch.where(real, (j1 - j0 + 1).clamp(min=0), torch.zeros_like(j0)).flatten()  # (B * Pk,)
-        poly = torch.repeat_interleave(torch.arange(B * Pk, device=dev), count)
-        first = torch.cumsum(count, 0) - count
-        j = j0.flatten().index_select(0, poly) + torch.arange(poly.numel(), device=dev) - first.index_select(0, poly)
-        b = torch.div(poly, Pk, rounding_mode="floor")
-        k = poly - b * Pk
-        status = torch.zeros(B * Gy * Gx * Pk, dtype=torch.int8, device=dev)
-        if poly.numel():
-            hb, xb, yb = h.index_select(0, b), x0.index_select(0, b), y0.index_select(0, b)
-            gx = n_xy[:, 0].index_select(0, b)
-            e = self.edges.reshape(B * Pk, -1, 4).index_select(0, poly)  # (Nr, V', 4)
-            ax, ay, bx, by = e.unbind(-1)
-            ys0 = (yb + j * hb - d)[:, None]
-            ys1 = (yb + (j + 1) * hb + d)[:, None]
-            dy = by - ay
-            flat = dy == 0
-            safe = torch.where(flat, torch.ones_like(dy), dy)
-            # the part of each edge inside the row's strip, as an x range grown by the margin
-            meets = (torch.minimum(ay, by) <= ys1) & (torch.maximum(ay, by) >= ys0)
-            t0 = ((ys0 - ay) / safe).clamp(0, 1)
-            t1 = ((ys1 - ay) / safe).clamp(0, 1)
-            xa = torch.where(flat, ax, ax + t0 * (bx - ax))
-            xb_ = torch.where(flat, bx, ax + t1 * (bx - ax))
-            hcol = hb[:, None]
-            c0 = torch.floor((torch.minimum(xa, xb_) - d - xb[:, None]) / hcol).long()
-            c1 = torch.floor((torch.maximum(xa, xb_) + d - xb[:, None]) / hcol).long()
-            meets = meets & (c1 >= 0) & (c0 <= gx[:, None] - 1)
-            c0 = c0.clamp(0, Gx - 1)
-            c1 = c1.clamp(-1, Gx - 1)
-            diff = torch.zeros(poly.numel(), Gx + 1, dtype=torch.int32, device=dev)
-            one = meets.to(torch.int32)
-            diff.scatter_add_(1, c0, one)
-            diff.scatter_add_(1, c1 + 1, -one)
-            boundary = torch.cumsum(diff, 1)[:, :Gx] > 0  # (Nr, Gx)
-            # crossings of the row's centre line (the exact test's half-open rule), by column
-            yc = (yb + (j + 0.5) * hb)[:, None]
-            straddle = (ay > yc) != (by > yc)
-            xc = ax + (yc - ay) * (bx - ax) / safe
-            cc = torch.floor((xc - xb[:, None]) / hcol).clamp(-1, Gx).long()
-            cross = torch.zeros(poly.numel(), Gx + 2, dtype=torch.int32, device=dev)
-            cross.scatter_add_(1, cc + 1, straddle.to(torch.int32))
-            right = torch.flip(torch.cumsum(torch.flip(cross, [1]), 1), [1])[:, 2:]  # crossings in later columns
-            st = torch.where(boundary, 2, (right % 2).to(torch.int32)).to(torch.int8)  # (Nr, Gx)
-            cols = torch.arange(Gx, device=dev)
-            idx = (((b * Gy + j) * Gx)[:, None] + cols) * Pk + k[:, None]
-            status[idx.flatten()] = st.flatten()
-        # per cell, its (polygon, status) entries that are not "outside", in cell order
-        nz = torch.nonzero(status).squeeze(1)
-        cell_of = torch.div(nz, Pk, rounding_mode="floor")
-        counts = torch.bincount(cell_of, minlength=B * Gy * Gx)
-        start = torch.cumsum(counts, 0) - counts
-        self.grid = (counts, start, nz - cell_of * Pk, status.index_select(0, nz), x0, y0, h, n_xy, Gx, Gy)
+        """Per scene, the cell status of every kept polygon (see the class doc; `build_grid`)."""
+        self.grid = build_grid(self.edges, self.pmin, self.pmax, self.shape, region, nv, cell, max_cells)
 
     def _grid_cells(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """(B, M, 2) points -> (B * M,) flat cell index and (B * M,) bool "inside the grid"."""
@@ -406,11 +341,11 @@ class PolygonIndex:
             colmap.scatter_(1, torch.where(pvalid, pidx, P), torch.arange(Pc, device=dev).expand(B, Pc).contiguous())
             c = colmap[:, :P].reshape(-1).index_select(0, b_of * P + e_poly.index_select(0, e))
             st = e_status.index_select(0, e)
-            use = c >= 0  # polygons outside `near` (or masked out) contain none of these points
-            pt, c, st = pt[use], c[use], st[use]
+            # polygons outside `near` (or masked out) contain none of these points; the
+            # statuses: 1 inside, 2 run the exact test
             flat_all = pt * Pc + c
-            res.view(-1)[flat_all[st == 1]] = True
-            flat = flat_all[st == 2]
+            res.view(-1)[flat_all[(st == 1) & (c >= 0)]] = True
+            flat = flat_all[(st == 2) & (c >= 0)]
             if flat.numel() == 0:
                 return res, cols
             bm = torch.div(flat, Pc, rounding_mode="floor")
@@ -442,7 +377,7 @@ class PolygonIndex:
             conv = self.convex.index_select(0, poly)
             ci = torch.nonzero(conv).squeeze(1)
             if ci.numel():
-                ax, ay, bx, by = self.convex_edges.index_select(0, poly.index_select(0, ci)).unbind(-1)  # (nc, VC)
+                ax, ay, bx, by = _rows(self.convex_edges, poly.index_select(0, ci)).unbind(-1)  # (nc, VC)
                 qc = q.index_select(0, ci)
                 x, y = qc[:, 0, None], qc[:, 1, None]
                 cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
@@ -466,10 +401,13 @@ class PolygonIndex:
         flat_chunk = poly.index_select(0, pair) * self.C + local
         cb = self.boxes.index_select(0, flat_chunk)  # (k, 4) xmin, xmax, ymin, ymax
         x, y = qx.index_select(0, pair), qy.index_select(0, pair)
-        keep = (cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)
-        near_point = (cb[:, 0] <= x)[keep]  # only chunks whose box holds the point can hold it on an edge
-        pair, flat_chunk, x, y = pair[keep], flat_chunk[keep], x[keep, None], y[keep, None]
-        ax, ay, bx, by = self.edges.index_select(0, flat_chunk).unbind(-1)  # (k, chunk)
+        keep = torch.nonzero((cb[:, 3] >= y) & (cb[:, 2] <= y) & (cb[:, 1] >= x)).squeeze(1)
+        # only chunks whose box holds the point can hold it on an edge
+        near_point = cb[:, 0].index_select(0, keep) <= x.index_select(0, keep)
+        pair, flat_chunk = pair.index_select(0, keep), flat_chunk.index_select(0, keep)
+        x, y = x.index_select(0, keep)[:, None], y.index_select(0, keep)[:, None]
+        edges = _rows(self.edges, flat_chunk)  # (k, chunk, 4)
+        ax, ay, bx, by = edges.unbind(-1)  # (k, chunk)
         straddle = (ay > y) != (by > y)
         dy = by - ay
         safe_dy = torch.where(dy == 0, torch.ones_like(dy), dy)
@@ -480,7 +418,8 @@ class PolygonIndex:
         inside = count % 2 == 1
         sel = torch.nonzero(near_point).squeeze(1)
         if sel.numel():
-            ax, ay, bx, by, xs, ys = (v.index_select(0, sel) for v in (ax, ay, bx, by, x, y))
+            ax, ay, bx, by = _rows(edges, sel).unbind(-1)
+            xs, ys = x.index_select(0, sel), y.index_select(0, sel)
             cross = (bx - ax) * (ys - ay) - (by - ay) * (xs - ax)
             within = (
                 (xs >= torch.minimum(ax, bx))

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from feax.geometry.boxes import boxes_overlap, segment_box_intersects
 from feax.geometry.polygons import PolygonIndex, compact_mask
-from feax.geometry.polyline import project_to_polyline
+from feax.geometry.polyline import polyline_arc_length
 from feax.scoring.comfort import comfort_checks
 from feax.scoring.simulator import StateIndex
 from feax.types import PACIFICA, AgentType, PolygonType, SceneBatch
@@ -123,11 +123,14 @@ def ego_area_flags(batch: SceneBatch, states: Tensor) -> dict[str, Tensor]:
     polys = batch.polygons.to(dtype)
     types = batch.polygon_types
     corner_pts = torch.stack([px, py], -1).reshape(B, G * T * 4, 2)
-    # the footprint corners bound every query point (centre, rear axle)
+    # the footprint corners bound every query point (centre, rear axle); 0.5 m cells leave fewer
+    # pairs to the exact test than 1 m ones and were faster on PDM-Closed's proposals (equal on
+    # the dense bench)
     index = PolygonIndex(
         polys,
         torch.where(batch.polygon_mask, batch.polygon_num_vertices, 0),
         region=(corner_pts.amin(1), corner_pts.amax(1)),
+        grid_cell=0.5,
     )
     corners, pidx = index.contains(corner_pts, batch.polygon_mask)
     corners = corners.reshape(B, G, T, 4, -1)
@@ -413,9 +416,9 @@ def raw_progress(batch: SceneBatch, states: Tensor) -> Tensor:
     c = torch.stack(
         [ends[..., 0] + REAR_AXLE_TO_CENTER * torch.cos(th), ends[..., 1] + REAR_AXLE_TO_CENTER * torch.sin(th)], -1
     )
-    proj = project_to_polyline(
+    proj = polyline_arc_length(
         c.reshape(B, G * 2, 2), batch.centerline[..., :2].to(states.dtype), batch.centerline_mask
-    ).arc_length
+    )
     proj = proj.reshape(B, G, 2)
     return torch.clamp(proj[..., 1] - proj[..., 0], min=0.0)
 
