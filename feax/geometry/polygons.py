@@ -205,7 +205,7 @@ class PolygonIndex:
             nv = torch.where(valid, torch.gather(nv, 1, self.cols), torch.zeros_like(self.cols))
         else:
             self.cols = torch.arange(P, device=polygons.device).expand(B, P)
-        self.shape = tuple(self.cols.shape)
+        self.shape: tuple[int, int] = (int(self.cols.shape[0]), int(self.cols.shape[1]))
         self.pmin, self.pmax = pmin, pmax
         edges, boxes = _edge_chunks(polygons, chunk)  # (B, Pk, C, chunk, 4), (B, Pk, C, 4)
         self.C = edges.shape[2]
