@@ -3,9 +3,10 @@
 Not in the paper (its reverse-process guidance is drivable-area only). The trained planner's
 plans that break the bound do so mostly at 1-3 m/s, turning tighter than the Pacifica's 6 m
 radius (|kappa| 0.2-0.3 1/m against kappa_geo 0.166); this operator bends those samples back
-under the bound inside the last sampler steps, with the one curvature estimator of feax
+under the bound on the last sampler step, with the one curvature estimator of feax
 (`feax.geometry.curvature`) and the planner-side update of every operator
-(`feax.guidance.update.guide`). Feasible samples get zero cost and zero gradient.
+(`feax.guidance.update.guide`) under a schedule of its own (many small steps). Feasible samples
+get zero cost and zero gradient.
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ class CurvatureGuidance(GuidanceOperator):
     bound itself would leave half the samples just above it).
 
     Args:
-        weight: multiplier of the cost when operators are summed. The update normalises the
-            summed gradient per sample, so with the drivable-area operator beside it the weight
-            sets which of the two directions wins where both are active.
+        weight: multiplier of the cost when operators are summed. With its own schedule (the
+            default) the operator is guided alone and the per-sample normalisation of the
+            update makes the weight irrelevant; with schedule None it is summed with the
+            operators sharing the planner's schedule, and the weight sets which direction wins
+            where both are active.
         margin: relative tightening of the bound, in [0, 1).
         min_speed_mps: points slower than this are left alone (m/s). The default 0.5 m/s is the
             physical rate's threshold: below it the curvature of a creeping plan is millimetre

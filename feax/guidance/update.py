@@ -165,8 +165,10 @@ def _groups(
     operators: Sequence[GuidanceOperator], schedule: GuidanceSchedule
 ) -> list[tuple[GuidanceSchedule, list[GuidanceOperator]]]:
     """Operators without a schedule of their own together under `schedule`, then each other one alone."""
-    shared = [op for op in operators if op.schedule is None]
-    own = [(op.schedule, [op]) for op in operators if op.schedule is not None]
+    # getattr: an operator written before schedules existed may not have set the attribute
+    own_of = [(op, getattr(op, "schedule", None)) for op in operators]
+    shared = [op for op, own in own_of if own is None]
+    own = [(sched, [op]) for op, sched in own_of if sched is not None]
     return ([(schedule, shared)] if shared else []) + own
 
 
