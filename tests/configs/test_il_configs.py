@@ -201,3 +201,13 @@ def test_fit_writes_checkpoints_and_test_prints_every_subscore(dataset, tmp_path
     scenes = load_scenes(dataset / "test")[:3]
     batch = collate_scenes(scenes, [{"bev": bev_raster(s, rc)} for s in scenes])
     assert torch.equal(a.plan(batch), b.plan(batch))
+
+
+def test_il_long_fast_dev_run_and_its_own_data_folder(dataset, tmp_path, capsys):
+    assert main(fit_args(dataset, tmp_path, "il.yaml", "il_long.yaml")) == 0
+    capsys.readouterr()
+    args = ["fit", "--config", str(CONFIGS / "il.yaml"), "--config", str(CONFIGS / "il_long.yaml"), "--print_config"]
+    assert main(args) == 0
+    data = yaml.safe_load(capsys.readouterr().out)["data"]["init_args"]
+    # three times the default train split, generated into a folder of its own
+    assert data["train_size"] == 24000 and data["root"].endswith("synthetic-v4-train24k")

@@ -1,0 +1,14 @@
+# The longer FeaXDrive-IL recipe (issue 16): three times the training scenes (24,000 instead of
+# 8,000; the first 8,000 are the default run's, the val / test splits are the same scenes) for the
+# same 12 epochs, i.e. 9,000 steps instead of 3,000, with validation after every epoch for the
+# learning curve (docs/planner.md, "The long recipe"). About 50 minutes on 2 quiet CPU cores,
+# after generating its data once (about 3 minutes) into its own folder.
+#   feax fit --config configs/il.yaml --config configs/il_long.yaml
+trainer:
+  check_val_every_n_epoch: 1    # the learning curve: val PDMS per epoch
+  logger:
+    init_args: {name: il_long}  # runs/il_long/version_N
+data:
+  init_args:
+    root: ~/.cache/feax/synthetic-v4-train24k   # not the default folder: it holds 8,000 train scenes
+    train_size: 24000
