@@ -33,6 +33,7 @@ COMMANDS = {
     "feasibility": "feasibility",
     "render": "render",
     "compare": "compare",
+    "curves": "curves",
     "bench": "bench",
     "cache-features": "cache_features",
 }

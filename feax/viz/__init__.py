@@ -38,6 +38,7 @@ from feax.viz.plots import (
     PALETTE,
     plot_curvature_vs_speed,
     plot_grouped_bars,
+    plot_lines,
     plot_speed_buckets,
     plot_subscores,
 )
@@ -67,6 +68,7 @@ __all__ = [
     "plan_violations",
     "plot_curvature_vs_speed",
     "plot_grouped_bars",
+    "plot_lines",
     "plot_speed_buckets",
     "plot_subscores",
     "render_scene",

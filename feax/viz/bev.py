@@ -22,6 +22,7 @@ from feax.data.batch import uncollate
 from feax.data.scene import Scene
 from feax.geometry.boxes import box_corners, ego_footprint
 from feax.geometry.curvature import curvature_profile
+from feax.io import atomic_open
 from feax.metrics.functional import corners_inside
 from feax.types import AgentType, PolygonType, SceneBatch
 
@@ -445,9 +446,14 @@ def to_rgb(img: np.ndarray) -> np.ndarray:
 
 
 def save_png(path: str | os.PathLike, img: np.ndarray) -> Path:
-    """Write a BGR image as PNG (creating the parent folder); raises OSError on failure."""
+    """Write a BGR image as PNG atomically (creating the parent folder); raises OSError on failure.
+
+    An interrupted write leaves the previous picture (or none), never a truncated one.
+    """
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(p), img):
-        raise OSError(f"could not write image {p}")
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OSError(f"could not encode image {p} (shape {getattr(img, 'shape', None)})")
+    with atomic_open(p, "wb") as fh:
+        fh.write(buf.tobytes())
     return p

@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from feax.geometry.curvature import A_LAT_MAX, KAPPA_GEO
 from feax.viz.bev import _FONT
@@ -94,12 +95,14 @@ class _Axes:
         sh = min(sh, self.height - top)
         self.img[top : top + sh, 4 : 4 + sw] = strip[:sh]
 
-    def legend(self, items: Sequence[tuple[str, tuple[int, int, int]]]) -> None:
-        x0, y0, x1, _ = self.box
+    def legend(self, items: Sequence[tuple[str, tuple[int, int, int]]], bottom: bool = False) -> None:
+        x0, y0, x1, y1 = self.box
         widths = [cv2.getTextSize(n, _FONT, 0.4, 1)[0][0] for n, _ in items]
         left = x1 - 24 - max(widths, default=0) - 8
+        # rising curves (learning curves) end top right: their legend goes bottom right
+        first = y1 - 8 - 16 * (len(items) - 1) if bottom else y0 + 14
         for k, (name, colour) in enumerate(items):
-            y = y0 + 14 + 16 * k
+            y = first + 16 * k
             cv2.rectangle(self.img, (left, y - 8), (left + 12, y + 2), colour, -1)
             cv2.putText(self.img, name, (left + 18, y + 1), _FONT, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
 
@@ -267,3 +270,51 @@ def plot_speed_buckets(
     buckets = list(next(iter(runs.values())))
     series = {name: [float(r.get(b, float("nan"))) for b in buckets] for name, r in runs.items()}
     return plot_grouped_bars(buckets, series, title=title, ylabel="violations (scenes)", value_format="{:.0f}")
+
+
+def plot_lines(
+    series: Mapping[str, tuple[ArrayLike, ArrayLike]],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    size: tuple[int, int] = (420, 640),
+    ylim: tuple[float, float] | None = None,
+    legend_bottom: bool = True,
+) -> np.ndarray:
+    """Line plot with a marker at every point, one line per series (e.g. a learning curve per run).
+
+    Args:
+        series: name -> (x (N,), y (N,)); NaN y values are skipped (the line joins the rest).
+        size: (height, width) in pixels.
+        ylim: y-axis range (default: the data's range padded by 5 %).
+        legend_bottom: legend in the bottom-right corner (clear of rising curves), else top right.
+
+    Returns:
+        (H, W, 3) uint8 BGR image.
+    """
+    data: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for name, (x, y) in series.items():
+        xa, ya = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
+        if xa.shape != ya.shape:
+            raise ValueError(f"series {name!r}: x {xa.shape} and y {ya.shape} differ in length")
+        keep = np.isfinite(xa) & np.isfinite(ya)
+        data[name] = (xa[keep], ya[keep])
+    xs = np.concatenate([x for x, _ in data.values()]) if data else np.zeros(0)
+    ys = np.concatenate([y for _, y in data.values()]) if data else np.zeros(0)
+    xlim = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+    if ylim is None:
+        lo, hi = (float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+        pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi) * 0.05, 0.5)
+        ylim = (lo - pad, hi + pad)
+    ax = _Axes(size[1], size[0], xlim, ylim)
+    ax.frame(title, xlabel, ylabel)
+    for k, (x, y) in enumerate(data.values()):
+        colour = PALETTE[k % len(PALETTE)]
+        pts = np.round(ax.px(x, np.clip(y, *ylim))).astype(np.int32)
+        if len(pts) > 1:
+            cv2.polylines(ax.img, [pts.reshape(-1, 1, 2)], False, colour, 2, cv2.LINE_AA)
+        for u, v in pts.tolist():
+            cv2.circle(ax.img, (u, v), 3, colour, -1, cv2.LINE_AA)
+    ax.legend([(n, PALETTE[i % len(PALETTE)]) for i, n in enumerate(data)], bottom=legend_bottom)
+    return ax.img
