@@ -41,7 +41,7 @@ def test_logger_configs(dataset, tmp_path, logger, monkeypatch):
 
 
 def test_ablation_rows_differ_only_where_the_row_differs(capsys):
-    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / logger name."""
+    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / encoders / logger name."""
 
     def resolved(*configs):
         args = ["fit"] + [a for c in configs for a in ("--config", str(CONFIGS / c))] + ["--print_config"]
@@ -65,6 +65,8 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "x0_curvature.yaml": {pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature_paper.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
         "paper_guidance.yaml": {pl + "guidance"},
+        "encoder_vector.yaml": {pl + "encoders"},
+        "encoder_raster_vector.yaml": {pl + "encoders"},
     }
     assert set(allowed) == set(ROWS)
     for row, keys in allowed.items():
