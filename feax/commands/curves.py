@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         title=args.title or ", ".join(args.metric),
         xlabel="epoch" if args.x == "epoch" else "optimizer step",
         ylabel=(", ".join(args.metric) + (" (%)" if args.percent else "")),
+        integer_x=args.x == "epoch",
     )
     print(f"wrote {viz.save_png(Path(args.out), img)}")
     if args.table:

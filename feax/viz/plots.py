@@ -281,6 +281,7 @@ def plot_lines(
     size: tuple[int, int] = (420, 640),
     ylim: tuple[float, float] | None = None,
     legend_bottom: bool = True,
+    integer_x: bool = False,
 ) -> np.ndarray:
     """Line plot with a marker at every point, one line per series (e.g. a learning curve per run).
 
@@ -289,6 +290,7 @@ def plot_lines(
         size: (height, width) in pixels.
         ylim: y-axis range (default: the data's range padded by 5 %).
         legend_bottom: legend in the bottom-right corner (clear of rising curves), else top right.
+        integer_x: x ticks on whole numbers only (epochs).
 
     Returns:
         (H, W, 3) uint8 BGR image.
@@ -302,13 +304,18 @@ def plot_lines(
         data[name] = (xa[keep], ya[keep])
     xs = np.concatenate([x for x, _ in data.values()]) if data else np.zeros(0)
     ys = np.concatenate([y for _, y in data.values()]) if data else np.zeros(0)
-    xlim = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+    lo_x, hi_x = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+    # a little room left and right so the end markers are not cut by the frame
+    pad_x = 0.03 * (hi_x - lo_x) if hi_x > lo_x else 0.5
+    xlim = (lo_x - pad_x, hi_x + pad_x)
     if ylim is None:
         lo, hi = (float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
         pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi) * 0.05, 0.5)
         ylim = (lo - pad, hi + pad)
     ax = _Axes(size[1], size[0], xlim, ylim)
-    ax.frame(title, xlabel, ylabel)
+    if integer_x:
+        xticks = [t for t in _nice_ticks(lo_x, hi_x, n=min(8, max(1, int(hi_x - lo_x)))) if abs(t - round(t)) < 1e-9]
+    ax.frame(title, xlabel, ylabel, xticks=xticks if integer_x else None)
     for k, (x, y) in enumerate(data.values()):
         colour = PALETTE[k % len(PALETTE)]
         pts = np.round(ax.px(x, np.clip(y, *ylim))).astype(np.int32)

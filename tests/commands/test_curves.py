@@ -68,9 +68,9 @@ def test_plot_lines_draws_each_series_through_its_points():
     assert img.shape == (420, 640, 3) and img.dtype == np.uint8
     a_colour, b_colour = viz.PALETTE[0], viz.PALETTE[1]
 
-    # default axes: x 1..3 over the plot box, y padded 5 % around 0..10; box = 70..620 x 40..365
+    # default axes: x 1..3 padded 3 %, y padded 5 % around 0..10; box = 70..620 x 40..365
     def pixel(x, y):
-        u = 70 + (x - 1) / 2 * (620 - 70)
+        u = 70 + (x - 0.94) / 2.12 * (620 - 70)
         v = 365 - (y + 0.5) / 11 * (365 - 40)
         return img[int(round(v)), int(round(u))]
 
