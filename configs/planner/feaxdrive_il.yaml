@@ -22,7 +22,8 @@ init_args:
   regularisers:
     # The paper's form (weight 0.01, min_speed_mps 0, max_excess null) makes training collapse on
     # this stop-heavy data: near-standstill predictions have centimetre steps whose curvature is
-    # huge, and the term dominates the x0 loss (test PDMS 64.3, every plan violating). Ignoring
+    # huge, and the term dominates the x0 loss (test PDMS 59.6 against 82.6 for x0 at 12 epochs,
+    # 99.6 % of the plans violating). Ignoring
     # points below 1 m/s and capping the excess keeps the x0 quality (see docs/planner.md).
     - class_path: AdaptiveCurvatureRegulariser
       init_args:
