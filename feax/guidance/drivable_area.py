@@ -18,6 +18,7 @@ from torch import Tensor
 from feax.geometry.boxes import ego_footprint
 from feax.geometry.sdf import RasterWindow, drivable_sdf_batch, sample_grid_per_item
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
+from feax.guidance.update import GuidanceSchedule
 from feax.types import PACIFICA
 
 Trigger = Literal["always", "near_boundary", "off_road"]
@@ -42,6 +43,8 @@ class DrivableAreaGuidance(GuidanceOperator):
         x_min, x_max, y_min, y_max, resolution_m: the SDF window (paper: [-10, 80] x [-30, 30]
             at 0.2 m).
         clip_m: SDF clip, metres.
+        schedule: this operator's own update schedule (`GuidanceSchedule`); None (default, the
+            paper's): the planner's, jointly with the other operators.
     """
 
     def __init__(
@@ -57,8 +60,9 @@ class DrivableAreaGuidance(GuidanceOperator):
         y_max: float = 30.0,
         resolution_m: float = 0.2,
         clip_m: float = 50.0,
+        schedule: GuidanceSchedule | None = None,
     ) -> None:
-        super().__init__(weight)
+        super().__init__(weight, schedule)
         if trigger not in ("always", "near_boundary", "off_road"):
             raise ValueError(
                 f"DrivableAreaGuidance.trigger must be 'always', 'near_boundary' or 'off_road', got {trigger!r}"

@@ -162,3 +162,21 @@ def test_prefetch_builds_the_same_sdf_in_the_background(road):
     assert isinstance(ctx.cache[op.cache_key], torch.Tensor)
     op.prefetch(ctx)  # already built: no new job
     assert isinstance(ctx.cache[op.cache_key], torch.Tensor)
+
+
+def test_an_own_schedule_moves_further_than_the_shared_one(road):
+    """With its own schedule (here the last step, 10 inner steps) the operator is stepped alone on
+    its own steps: a plan 2 m off the road, which the paper's 3 shared steps leave outside, is
+    brought inside."""
+    batch, ctx = road
+    plan = drifting_plan(-2.6)[None]  # right corners up to ~2 m beyond the edge
+    shared = DrivableAreaGuidance()
+    assert shared.schedule is None  # the paper's: the planner's schedule, jointly
+    out_shared = guided_sampling(plan, [shared], ctx)
+    assert shared.corner_distances(out_shared, ctx).min() < 0
+    own = DrivableAreaGuidance(schedule=GuidanceSchedule(num_guided_steps=1, inner_iterations=10))
+    assert [own.schedule.guided_index(i, 5) for i in range(5)] == [None, None, None, None, 1]
+    x = to_norm(plan)
+    x = guide(x, [own], ctx, 1, own.schedule, to_metres)
+    out_own = to_metres(x)
+    assert own.corner_distances(out_own, ctx).min() > 0 and exactly_inside(out_own[0], batch)
