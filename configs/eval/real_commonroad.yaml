@@ -1,5 +1,6 @@
 # A checkpoint on real scenes: the CommonRoad US-101 windows (NGSIM recordings, ODbL; see
 # ../shared/data/real/ATTRIBUTION.md), converted once into scene files, then tested:
+#   pip install -e ".[commonroad]"   # the converter needs shapely (the test extra has it)
 #   feax convert commonroad ../shared/data/real/commonroad/*.xml --out data/real/commonroad
 #   feax test --config configs/il.yaml --config configs/eval/real_commonroad.yaml --ckpt_path CKPT
 # (55 scenes; the conversion is resumable, so running it again only checks the reports.) The

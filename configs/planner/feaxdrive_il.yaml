@@ -31,7 +31,14 @@ init_args:
         min_speed_mps: 1.0
         max_excess: 1.0
   guidance:
-    - class_path: DrivableAreaGuidance   # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults)
+    # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults). Not the paper's update:
+    # its own schedule of 5 gradient steps (instead of 1) on each of the last 3 sampler steps, so
+    # plans 1-2 m off the road come back (DA violations 0.9 -> 0.3 % on the default run's test
+    # split, 9.1 -> 0 % on the real CommonRoad windows; docs/planner.md). The paper's shared
+    # single step: configs/ablation/paper_guidance.yaml.
+    - class_path: DrivableAreaGuidance
+      init_args:
+        schedule: {num_guided_steps: 3, inner_iterations: 5}
     # Not in the paper: the trained plans that break the curvature bound turn tighter than the
     # 6 m radius at 1-3 m/s; this bends them back under it on the last sampler step, with its own
     # ten steps of 0.01 (physical rate 8.4 % -> 0.2 %, PDMS -0.4 on the default run; docs/planner.md).
