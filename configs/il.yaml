@@ -1,8 +1,9 @@
-# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 15 minutes from an
+# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 13 minutes from an
 # empty data cache on 2 quiet cores, generation included; README "Set up"): trajectory-centric x0
 # prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
-# see planner/feaxdrive_il.yaml) in training, drivable-area guidance on the last 3 of 5 DDIM
-# steps at evaluation, and feax's curvature guidance (not in the paper) on the last one.
+# see planner/feaxdrive_il.yaml) and scene augmentation (below) in training, drivable-area
+# guidance on the last 3 of 5 DDIM steps at evaluation, and feax's curvature guidance (not in the
+# paper) on the last one.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
 # Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);
@@ -49,5 +50,26 @@ model:
     warmup_steps: 200
     min_lr_ratio: 0.05          # cosine decays to 5 % of lr (configs/paper/il.yaml: to 0)
     planner: planner/feaxdrive_il.yaml   # shared with the GRPO stage
-# the data: the synthetic benchmark's datamodule, shared with the GRPO configs
+data:
+  class_path: feax.data.datamodule.SceneDataModule
+  init_args:
+    # Training-scene augmentation (feax.data.augment.SceneAugmentation, the fit split only): the
+    # perturbations real scenes have and generated ones lack. Rotation (a t0 heading a few degrees
+    # off the direction of travel, +-3 deg), map offset (localisation noise, +-0.5 / 0.3 m),
+    # lateral scale (lane-width jitter, +-8 %), dropped off-route lanes (10 %), t0 acceleration
+    # noise (0.7 / 0.4 m/s^2). Measured: test 83.68 -> 86.05 PDMS, real CommonRoad windows
+    # 68.15 -> 79.94 (DAC 96.4 -> 100); ablation/no_augment.yaml trains without it
+    # (docs/synthetic.md, "Transfer").
+    augment:
+      rotation_p: 0.5
+      rotation_deg: 3.0
+      offset_p: 0.5
+      offset_m: [0.5, 0.3]
+      lateral_scale_p: 0.5
+      lateral_scale: 0.08
+      drop_lanes_p: 0.1
+      accel_noise_p: 0.5
+      accel_noise_mps2: [0.7, 0.4]
+# the synthetic benchmark's datamodule, shared with the GRPO configs. A file's keys apply in
+# order, so this line comes last: its data block merges into the one above.
 config: data/synthetic.yaml

@@ -41,7 +41,8 @@ def test_logger_configs(dataset, tmp_path, logger, monkeypatch):
 
 
 def test_ablation_rows_differ_only_where_the_row_differs(capsys):
-    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / encoders / logger name."""
+    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / encoders /
+    augmentation / logger name."""
 
     def resolved(*configs):
         args = ["fit"] + [a for c in configs for a in ("--config", str(CONFIGS / c))] + ["--print_config"]
@@ -67,12 +68,15 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "paper_guidance.yaml": {pl + "guidance"},
         "encoder_vector.yaml": {pl + "encoders"},
         "encoder_raster_vector.yaml": {pl + "encoders"},
+        "no_augment.yaml": {"data.init_args.augment"},
     }
     assert set(allowed) == set(ROWS)
     for row, keys in allowed.items():
         cfg = flat(resolved("il.yaml", f"ablation/{row}"))
         changed = {k for k in set(base) | set(cfg) if base.get(k) != cfg.get(k)}
         changed = {k for k in changed if not k.startswith("trainer.logger")}  # each row logs under its own name
+        # the augmentation block counts as one key (its fields, or null)
+        changed = {"data.init_args.augment" if k.startswith("data.init_args.augment") else k for k in changed}
         assert changed == keys, (row, changed ^ keys)
 
 
