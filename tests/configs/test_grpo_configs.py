@@ -48,10 +48,13 @@ def test_grpo_plain_changes_only_the_rewards_and_the_run_name(resolved):
     assert reward["init_args"]["comfort_weight"] == 2.0 and reward["init_args"]["curvature_comfort"] is False
 
 
-def test_il_and_grpo_read_the_same_data_block_but_the_batch_size(resolved):
+def test_il_and_grpo_read_the_same_data_block_but_the_batch_size_and_augmentation(resolved):
     il, grpo = resolved("il.yaml")["data"], resolved("grpo.yaml")["data"]
     assert il["init_args"]["batch_size"] == 32 and grpo["init_args"]["batch_size"] == 8
-    il["init_args"].pop("batch_size"), grpo["init_args"].pop("batch_size")
+    # IL trains on augmented scenes; GRPO does not (an augmented copy has no PDM-Closed reference)
+    assert il["init_args"]["augment"]["rotation_deg"] == 3.0 and grpo["init_args"]["augment"] is None
+    for block in (il, grpo):
+        block["init_args"].pop("batch_size"), block["init_args"].pop("augment")
     assert il == grpo
     # the benchmark's raster (configs/data/synthetic.yaml): 64 x 64 cells of 1 m
     bev = il["init_args"]["bev"]
