@@ -59,17 +59,8 @@ data:
     # lateral scale (lane-width jitter, +-8 %), dropped off-route lanes (10 %), t0 acceleration
     # noise (0.7 / 0.4 m/s^2). Measured: test 83.68 -> 86.05 PDMS, real CommonRoad windows
     # 68.15 -> 79.94 (DAC 96.4 -> 100); ablation/no_augment.yaml trains without it
-    # (docs/synthetic.md, "Transfer").
-    augment:
-      rotation_p: 0.5
-      rotation_deg: 3.0
-      offset_p: 0.5
-      offset_m: [0.5, 0.3]
-      lateral_scale_p: 0.5
-      lateral_scale: 0.08
-      drop_lanes_p: 0.1
-      accel_noise_p: 0.5
-      accel_noise_mps2: [0.7, 0.4]
+    # (docs/synthetic.md, "Transfer"). The values are SceneAugmentation's defaults.
+    augment: {}
 # the synthetic benchmark's datamodule, shared with the GRPO configs. A file's keys apply in
 # order, so this line comes last: its data block merges into the one above.
 config: data/synthetic.yaml

@@ -67,10 +67,11 @@ def read_curve(path: str | os.PathLike, metric: str) -> Curve:
             raw = (row.get(metric) or "").strip()
             if not raw:
                 continue
+            raw_epoch = (row.get("epoch") or "").strip()
             try:
                 value = float(raw)
                 step = int(float(row["step"]))
-                epoch = int(float(row.get("epoch") or "nan")) if (row.get("epoch") or "").strip() else -1
+                epoch = int(float(raw_epoch)) if raw_epoch else -1
             except ValueError as exc:
                 raise ValueError(f"{p}, line {line}: unreadable {metric!r} row ({exc})") from exc
             points[(epoch, step)] = value
