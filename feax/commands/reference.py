@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import multiprocessing.context
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -66,6 +68,13 @@ def process_file(path: str, overwrite: bool = False) -> tuple[str, int]:
     return path, n
 
 
+def _fork_context() -> multiprocessing.context.BaseContext | None:
+    """'fork' where the platform has it (workers share the parent's imports), else the default."""
+    if "fork" in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("fork")
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm  # startup
 
@@ -94,7 +103,14 @@ def run(args: argparse.Namespace) -> int:
             done += n
             bar.update(1)
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(files))) as pool:
+        # Imported here, before the pool forks, so the workers inherit torch and the planner
+        # instead of importing them again each (about 2.5 CPU-s per worker). Nothing has run a
+        # torch op yet, so no intra-op thread pool exists to be broken by the fork.
+        import feax.data.scene  # noqa: F401  startup
+        import feax.data.shard_rewrite  # noqa: F401  startup
+        import feax.scoring.pdm_closed  # noqa: F401  startup
+
+        with ProcessPoolExecutor(max_workers=min(workers, len(files)), mp_context=_fork_context()) as pool:
             for path, n, data in pool.map(compute_file, files, [args.overwrite] * len(files)):
                 if data is not None:
                     commit_file(path, data)

@@ -135,3 +135,21 @@ def test_sigkill_during_reference_never_breaks_the_dataset(tmp_path):
     _verify_all(root)
     assert not list(root.rglob("*.tmp"))
     assert "pending_sha256" not in json.dumps(json.loads((root / "manifest.json").read_text()))
+
+
+def test_parallel_workers_write_the_same_references_as_one_process(tmp_path):
+    # the pool forks after the parent imported the planner: the workers must compute exactly
+    # what one process computes, shard for shard
+    import numpy as np
+
+    roots = [_generate(tmp_path / name, train=4, val=0, test=0) for name in ("one", "two")]
+    assert main(["reference", str(roots[0] / "train"), "--workers", "1"]) == 0
+    assert main(["reference", str(roots[1] / "train"), "--workers", "2"]) == 0
+    _verify_all(roots[1])
+    for shard in sorted((roots[0] / "train").glob("shard-*.npz")):
+        one = read_scenes(shard)
+        two = read_scenes(roots[1] / "train" / shard.name)
+        assert len(one) == len(two) == 2
+        for a, b in zip(one, two):
+            assert a.reference_trajectory is not None
+            np.testing.assert_array_equal(a.reference_trajectory, b.reference_trajectory)
