@@ -106,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
         # Imported here, before the pool forks, so the workers inherit torch and the planner
         # instead of importing them again each (about 2.5 CPU-s per worker). Nothing has run a
         # torch op yet, so no intra-op thread pool exists to be broken by the fork.
-        import feax.data.scene  # noqa: F401  startup
-        import feax.data.shard_rewrite  # noqa: F401  startup
+        import feax.data.scene  # startup
+        import feax.data.shard_rewrite  # startup
         import feax.scoring.pdm_closed  # noqa: F401  startup
 
         with ProcessPoolExecutor(max_workers=min(workers, len(files)), mp_context=_fork_context()) as pool:
