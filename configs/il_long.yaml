@@ -1,10 +1,11 @@
 # The longer FeaXDrive-IL recipe (issue 16): three times the training scenes (24,000 instead of
 # 8,000; the first 8,000 are the default run's, the val / test splits are the same scenes) for the
 # same 12 epochs, i.e. 9,000 steps instead of 3,000, with validation after every epoch for the
-# learning curve (docs/planner.md, "The long recipe, measured"): 30:26 wall, 2,869 CPU-s on the
-# 2-core machine (2026-12-23), 5:14 of it generating its data once into its own folder; test
-# PDMS 88.77 against the default recipe's 83.17 then. Measured before il.yaml trained with scene
-# augmentation, which this recipe now inherits (not re-measured with it).
+# learning curve (docs/planner.md, "The long recipe, measured"). With il.yaml's scene augmentation
+# (2026-12-23, data already generated, other jobs on the cores for its first 10 minutes; about
+# 5 minutes more on an empty folder): 34:11 wall, 3,074 CPU-s;
+# test PDMS 88.22 (91.52 with candidate selection of 8), real CommonRoad windows 83.28 (DAC 100),
+# against the default recipe's 86.05 / 79.94. Before augmentation: test 88.77, real 70.56.
 #   feax fit --config configs/il.yaml --config configs/il_long.yaml
 trainer:
   check_val_every_n_epoch: 1    # the learning curve: val PDMS per epoch
