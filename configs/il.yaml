@@ -46,7 +46,10 @@ trainer:
 model:
   class_path: feax.modules.ILModule
   init_args:
-    lr: 3.0e-4                  # paper 1e-4 at batch 128 for 100 epochs (configs/paper/il.yaml); higher for 12 CPU epochs
+    # paper 1e-4 at batch 128 for 100 epochs (configs/paper/il.yaml); higher for 12 CPU epochs.
+    # 6e-4 against 3e-4 (ablation/lr_3e-4.yaml), training seeds 0 / 1: test 87.47 / 84.21 against
+    # 86.05 / 80.68, real CommonRoad windows 84.36 / 82.20 against 79.94 / 77.81 (docs/planner.md)
+    lr: 6.0e-4
     warmup_steps: 200
     min_lr_ratio: 0.05          # cosine decays to 5 % of lr (configs/paper/il.yaml: to 0)
     planner: planner/feaxdrive_il.yaml   # shared with the GRPO stage

@@ -6,6 +6,7 @@
 # 5 minutes more on an empty folder): 34:11 wall, 3,074 CPU-s;
 # test PDMS 88.22 (91.52 with candidate selection of 8), real CommonRoad windows 83.28 (DAC 100),
 # against the default recipe's 86.05 / 79.94. Before augmentation: test 88.77, real 70.56.
+# All measured at il.yaml's earlier lr 3e-4 (il.yaml trains at 6e-4 since; not re-run here).
 #   feax fit --config configs/il.yaml --config configs/il_long.yaml
 trainer:
   check_val_every_n_epoch: 1    # the learning curve: val PDMS per epoch

@@ -42,7 +42,7 @@ def test_logger_configs(dataset, tmp_path, logger, monkeypatch):
 
 def test_ablation_rows_differ_only_where_the_row_differs(capsys):
     """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / encoders /
-    augmentation / logger name."""
+    augmentation / learning rate / logger name."""
 
     def resolved(*configs):
         args = ["fit"] + [a for c in configs for a in ("--config", str(CONFIGS / c))] + ["--print_config"]
@@ -69,6 +69,7 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "encoder_vector.yaml": {pl + "encoders"},
         "encoder_raster_vector.yaml": {pl + "encoders"},
         "no_augment.yaml": {"data.init_args.augment"},
+        "lr_3e-4.yaml": {"model.init_args.lr"},
     }
     assert set(allowed) == set(ROWS)
     for row, keys in allowed.items():
