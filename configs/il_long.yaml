@@ -6,7 +6,8 @@
 # 5 minutes more on an empty folder): 34:11 wall, 3,074 CPU-s;
 # test PDMS 88.22 (91.52 with candidate selection of 8), real CommonRoad windows 83.28 (DAC 100),
 # against the default recipe's 86.05 / 79.94. Before augmentation: test 88.77, real 70.56.
-# All measured at il.yaml's earlier lr 3e-4 (il.yaml trains at 6e-4 since; not re-run here).
+# All measured at lr 3e-4, which this recipe keeps (il.yaml trains at 6e-4 since session 5; the
+# long recipe was not re-run at 6e-4).
 #   feax fit --config configs/il.yaml --config configs/il_long.yaml
 trainer:
   check_val_every_n_epoch: 1    # the learning curve: val PDMS per epoch
@@ -16,3 +17,6 @@ data:
   init_args:
     root: ~/.cache/feax/synthetic-v4-train24k   # not the default folder: it holds 8,000 train scenes
     train_size: 24000
+model:
+  init_args:
+    lr: 3.0e-4                  # the rate its figures were measured with (il.yaml: 6e-4)
