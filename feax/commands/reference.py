@@ -8,6 +8,7 @@ import multiprocessing.context
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 HELP = "compute the PDM-Closed reference_trajectory of scene files in place (parallel)"
 DESCRIPTION = (
@@ -25,10 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="recompute scenes that already have a reference")
 
 
-def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | None]:
-    """The references of one file: (path, number of scenes computed, the file's new bytes or None
-    when nothing was missing). Writes nothing (the caller commits, see `commit_file`)."""
-    import numpy as np  # startup
+def _worker_imports() -> tuple[Any, Any, Any, Any]:
+    """What `compute_file` needs (torch and the planner, imported on first use: `--help` stays
+    light), with torch on one intra-op thread; the parent calls it before its pool forks."""
     import torch  # startup
 
     from feax.data.scene import read_scene_file, scene_file_bytes  # startup
@@ -36,6 +36,15 @@ def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | 
     from feax.scoring.pdm_closed import pdm_closed_trajectory  # startup
 
     torch.set_num_threads(1)
+    return read_scene_file, scene_file_bytes, shard_bytes_with_references, pdm_closed_trajectory
+
+
+def compute_file(path: str, overwrite: bool = False) -> tuple[str, int, bytes | None]:
+    """The references of one file: (path, number of scenes computed, the file's new bytes or None
+    when nothing was missing). Writes nothing (the caller commits, see `commit_file`)."""
+    import numpy as np  # startup
+
+    read_scene_file, scene_file_bytes, shard_bytes_with_references, pdm_closed_trajectory = _worker_imports()
     scenes, arrays = read_scene_file(path)
     todo = [i for i, s in enumerate(scenes) if overwrite or s.reference_trajectory is None]
     if not todo:
@@ -106,9 +115,7 @@ def run(args: argparse.Namespace) -> int:
         # Imported here, before the pool forks, so the workers inherit torch and the planner
         # instead of importing them again each (about 2.5 CPU-s per worker). Nothing has run a
         # torch op yet, so no intra-op thread pool exists to be broken by the fork.
-        import feax.data.scene  # startup
-        import feax.data.shard_rewrite  # startup
-        import feax.scoring.pdm_closed  # noqa: F401  startup
+        _worker_imports()
 
         with ProcessPoolExecutor(max_workers=min(workers, len(files)), mp_context=_fork_context()) as pool:
             for path, n, data in pool.map(compute_file, files, [args.overwrite] * len(files)):
