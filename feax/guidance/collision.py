@@ -75,9 +75,10 @@ def signed_box_distance(box_a: Tensor, box_b: Tensor) -> Tensor:
 class CollisionGuidance(GuidanceOperator):
     """Pushes the ego box away from other objects' boxes at the planned times.
 
-    Cost per trajectory: mean over the H poses of the sum over objects of
-    softplus((margin_m - d) / temperature_m), with d the signed box distance between the ego
-    footprint and the object's box at that pose's time (objects absent at that time ignored).
+    Cost per trajectory: mean over the H poses (and their look-aheads, `lookahead_s`) of the sum
+    over objects of softplus((margin_m - d) / temperature_m), with d the signed box distance
+    between the ego footprint and the object's box at that pose's time (objects absent at that
+    time ignored).
 
     Args:
         weight: multiplier of the cost when operators are summed.
@@ -91,6 +92,10 @@ class CollisionGuidance(GuidanceOperator):
         forecast: where the objects are at the planned times: "logged" (their recorded futures:
             an oracle) or "constant_velocity" (the t0 box moved by its t0 velocity, heading
             kept; objects present at t0 only).
+        lookahead_s: extra look-ahead times tau (seconds) in the manner of the PDM score's TTC:
+            the ego box at each planned pose is also moved forward along its heading by
+            v * tau (v: the plan's speed into that pose, from the step before it) and compared
+            with the objects at the pose's time + tau. Empty (default): the planned poses only.
         schedule: this operator's own update schedule (`GuidanceSchedule`); None (default):
             the planner's, jointly with the other operators.
     """
@@ -105,9 +110,13 @@ class CollisionGuidance(GuidanceOperator):
         pose_dt: float = POSE_DT,
         agent_dt: float = AGENT_DT,
         forecast: Forecast = "logged",
+        lookahead_s: Sequence[float] = (),
         schedule: GuidanceSchedule | None = None,
     ) -> None:
         super().__init__(weight, schedule)
+        self.lookahead_s = tuple(float(t) for t in lookahead_s)
+        if any(not t > 0 for t in self.lookahead_s):
+            raise ValueError(f"CollisionGuidance.lookahead_s must hold positive times, got {list(lookahead_s)}")
         if forecast not in ("logged", "constant_velocity"):
             raise ValueError(f"CollisionGuidance.forecast must be 'logged' or 'constant_velocity', got {forecast!r}")
         self.forecast = forecast
@@ -123,44 +132,51 @@ class CollisionGuidance(GuidanceOperator):
         self.agent_dt = float(agent_dt)
 
     def distances(self, x0: Tensor, context: GuidanceContext) -> tuple[Tensor, Tensor]:
-        """Signed ego-object box distances at the planned times.
+        """Signed ego-object box distances at the planned times (and their look-aheads).
 
         Args:
             x0: (N, H, 3) poses, metres / radians.
 
         Returns:
-            d (N, H, A) metres and valid (N, H, A) bool (object present and selected).
+            d (N, H * (1 + len(lookahead_s)), A) metres and valid of the same shape (object
+            present and selected); the planned poses first, then each look-ahead's H poses.
         """
         batch, idx = context.batch, context.scene_index.to(x0.device)
         N, H = x0.shape[:2]
         T = batch.agent_boxes.shape[1]
-        steps = (
-            torch.round(torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt / self.agent_dt)
-            .long()
-            .clamp(max=T - 1)
-        )
-        steps = steps.to(x0.device)
+        taus = (0.0,) + self.lookahead_s
+        # object times: pose time + tau, (K,) with K = H * len(taus)
+        times = torch.cat([torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt + tau for tau in taus])
         if self.forecast == "logged":
-            boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, H, A, 5)
+            steps = torch.round(times / self.agent_dt).long().clamp(max=T - 1).to(x0.device)
+            boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, K, A, 5)
             valid = batch.agent_valid.index_select(1, steps).index_select(0, idx)
         else:
-            t = torch.arange(1, H + 1, device=x0.device, dtype=torch.float32) * self.pose_dt  # (H,)
+            t = times.to(device=x0.device, dtype=torch.float32)
             box0 = batch.agent_boxes[:, 0].index_select(0, idx).float()  # (N, A, 5)
             vel = batch.agent_velocity.index_select(0, idx).float()  # (N, A, 2)
-            boxes = box0[:, None].repeat(1, H, 1, 1)
+            boxes = box0[:, None].repeat(1, len(t), 1, 1)
             boxes[..., :2] = boxes[..., :2] + t[None, :, None, None] * vel[:, None]
-            valid = batch.agent_valid[:, 0].index_select(0, idx)[:, None, :].expand(N, H, -1)
+            valid = batch.agent_valid[:, 0].index_select(0, idx)[:, None, :].expand(N, len(t), -1)
         valid = valid & batch.agent_mask.index_select(0, idx)[:, None, :]
         if self.agent_types is not None:
             keep = torch.isin(batch.agent_types, torch.tensor(self.agent_types, device=batch.agent_types.device))
             valid = valid & keep.index_select(0, idx)[:, None, :]
         x0 = x0.float()
         heading = x0[..., 2]
-        center = x0[..., :2] + PACIFICA.rear_axle_to_center * torch.stack([torch.cos(heading), torch.sin(heading)], -1)
+        forward = torch.stack([torch.cos(heading), torch.sin(heading)], -1)  # (N, H, 2)
+        center = x0[..., :2] + PACIFICA.rear_axle_to_center * forward
+        if len(taus) > 1:
+            # speed into each pose (the t0 pose is the origin), projected like the TTC's ego box
+            prev = torch.cat([torch.zeros_like(x0[:, :1, :2]), x0[:, :-1, :2]], 1)
+            speed = torch.linalg.vector_norm(x0[..., :2] - prev, dim=-1) / self.pose_dt  # (N, H)
+            center = torch.cat([center + (tau * speed)[..., None] * forward for tau in taus], 1)
+            heading = heading.repeat(1, len(taus))
+        K = center.shape[1]
         ego = torch.cat(
-            [center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, H, 2)], -1
+            [center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, K, 2)], -1
         )
-        d = signed_box_distance(ego.unsqueeze(2), boxes)  # (N, H, A)
+        d = signed_box_distance(ego.unsqueeze(2), boxes)  # (N, K, A)
         return d, valid
 
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
@@ -169,7 +185,7 @@ class CollisionGuidance(GuidanceOperator):
         if d.shape[-1] == 0:
             return (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
         barrier = F.softplus((self.margin_m - d) / self.temperature_m) * valid
-        energy = barrier.sum(-1).mean(-1)
+        energy = barrier.sum(-1).mean(-1)  # mean over the poses and their look-aheads
         low = torch.where(valid, d.detach(), torch.full_like(d, float("inf"))).flatten(1).amin(1)
         if self.trigger == "always":
             on = torch.ones_like(low, dtype=torch.bool)

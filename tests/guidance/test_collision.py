@@ -154,3 +154,36 @@ def test_constant_velocity_forecast_uses_only_the_t0_box_and_velocity():
     assert not valid.any()
     with pytest.raises(ValueError, match="forecast"):
         CollisionGuidance(forecast="oracle")
+
+
+def test_lookahead_moves_the_ego_box_forward_by_speed_times_tau():
+    # ego at 10 m/s; a parked car whose rear is 3.95 m beyond the ego's front at the last pose
+    ego_front_at_4s = 40.0 + 1.461 + 5.176 / 2
+    scene = straight_road_scene(agents=[AgentSpec(ego_front_at_4s + 3.95 + 2.0, 0.0, speed=0.0, length=4.0, width=2.0)])
+    ctx = _ctx(scene)
+    plan = straight_plan(10.0)[None]
+    plain, _ = CollisionGuidance().distances(plan, ctx)
+    ahead, valid = CollisionGuidance(lookahead_s=[0.3, 0.9]).distances(plan, ctx)
+    assert ahead.shape == (1, 24, 1) and valid.all()
+    torch.testing.assert_close(ahead[:, :8], plain)  # the planned poses come first, unchanged
+    # hand values: the gap shrinks by v * tau = 3 m and 9 m (the car stands still)
+    torch.testing.assert_close(ahead[0, 15, 0], torch.tensor(3.95 - 3.0), atol=1e-4, rtol=0)
+    assert ahead[0, 23, 0] < 0 and plain.min() > 3.9
+    assert CollisionGuidance().cost(plan, ctx).item() == 0.0  # "near": no pose within the margin
+    assert CollisionGuidance(lookahead_s=[0.9]).cost(plan, ctx).item() > 0.0
+
+
+def test_lookahead_guidance_slows_the_plan_behind_a_stopped_car():
+    ego_front_at_4s = 40.0 + 1.461 + 5.176 / 2
+    scene = straight_road_scene(agents=[AgentSpec(ego_front_at_4s + 3.0 + 2.0, 0.0, speed=0.0, length=4.0, width=2.0)])
+    ctx = _ctx(scene)
+    op = CollisionGuidance(lookahead_s=[0.3, 0.6, 0.9])
+    plan = straight_plan(10.0)[None]
+    x = to_norm(plan)
+    for j in (1, 2, 3):
+        x = guide(x, [op], ctx, j, GuidanceSchedule(), to_metres)
+    after = to_metres(x)
+    assert after[0, -1, 0] < plan[0, -1, 0] - 0.2  # the last pose comes back: slower
+    assert (after[0, :, 1] - plan[0, :, 1]).abs().max() < 0.5  # not mainly a swerve
+    with pytest.raises(ValueError, match="lookahead_s"):
+        CollisionGuidance(lookahead_s=[0.0])
