@@ -19,7 +19,7 @@ from torch import Tensor
 from feax.geometry.boxes import box_corners
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
 from feax.guidance.update import GuidanceSchedule
-from feax.types import AGENT_DT, PACIFICA, POSE_DT
+from feax.types import AGENT_DT, PACIFICA, POSE_DT, SceneBatch
 
 Trigger = Literal["always", "near", "overlap"]
 Forecast = Literal["logged", "constant_velocity"]
@@ -69,6 +69,105 @@ def signed_box_distance(box_a: Tensor, box_b: Tensor) -> Tensor:
     sat = gap.amax(-1)  # > 0: separated along some axis
     apart = torch.minimum(_point_box_distance(pa, cb, hb, sb).amin(-1), _point_box_distance(pb, ca, ha, sa).amin(-1))
     return torch.where(sat > 0, apart, sat)
+
+
+def ego_boxes(x0: Tensor, lookahead_s: Sequence[float] = (), pose_dt: float = POSE_DT) -> Tensor:
+    """The ego footprint at each planned pose, then at each look-ahead.
+
+    Args:
+        x0: (N, H, 3) rear-axle poses (x, y, heading) at t = pose_dt .. H * pose_dt, metres /
+            radians, in the t0 frame (whose origin is the t0 pose).
+        lookahead_s: extra times tau (s): each pose's box also moved forward along its heading by
+            v * tau, v the plan's speed into that pose (from the pose before it), as the PDM
+            score's TTC projects the ego.
+
+    Returns:
+        (N, H * (1 + len(lookahead_s)), 5) float32 boxes (centre x, y, heading, length, width).
+    """
+    x0 = x0.float()
+    N, H = x0.shape[:2]
+    heading = x0[..., 2]
+    forward = torch.stack([torch.cos(heading), torch.sin(heading)], -1)  # (N, H, 2)
+    center = x0[..., :2] + PACIFICA.rear_axle_to_center * forward
+    if lookahead_s:
+        prev = torch.cat([torch.zeros_like(x0[:, :1, :2]), x0[:, :-1, :2]], 1)
+        speed = torch.linalg.vector_norm(x0[..., :2] - prev, dim=-1) / pose_dt  # (N, H)
+        taus = (0.0,) + tuple(lookahead_s)
+        center = torch.cat([center + (tau * speed)[..., None] * forward for tau in taus], 1)
+        heading = heading.repeat(1, len(taus))
+    K = center.shape[1]
+    size = center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, K, 2)
+    return torch.cat([center, heading[..., None], size], -1)
+
+
+def object_boxes(
+    batch: SceneBatch,
+    scene_index: Tensor,
+    num_poses: int,
+    forecast: Forecast = "logged",
+    lookahead_s: Sequence[float] = (),
+    agent_types: Sequence[int] | None = None,
+    pose_dt: float = POSE_DT,
+    agent_dt: float = AGENT_DT,
+) -> tuple[Tensor, Tensor]:
+    """The scene's object boxes at the times `ego_boxes` places the ego.
+
+    Args:
+        batch: the scenes; scene_index: (N,) int64, the row of `batch` of each trajectory.
+        num_poses: H; forecast: "logged" (the recorded boxes at each time) or
+            "constant_velocity" (the t0 box moved by its t0 velocity, heading kept; objects
+            present at t0 only); lookahead_s, pose_dt: as `ego_boxes`; agent_types: type codes
+            to keep (None: all); agent_dt: seconds between the logged boxes.
+
+    Returns:
+        boxes (N, K, A, 5) float32 and valid (N, K, A) bool, K = H * (1 + len(lookahead_s)).
+    """
+    idx = scene_index.to(batch.agent_boxes.device)
+    N, H = len(idx), num_poses
+    T = batch.agent_boxes.shape[1]
+    taus = (0.0,) + tuple(lookahead_s)
+    times = torch.cat([torch.arange(1, H + 1, dtype=torch.float64) * pose_dt + tau for tau in taus])  # (K,)
+    dev = batch.agent_boxes.device
+    if forecast == "logged":
+        steps = torch.round(times / agent_dt).long().clamp(max=T - 1).to(dev)
+        boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, K, A, 5)
+        valid = batch.agent_valid.index_select(1, steps).index_select(0, idx)
+    else:
+        t = times.to(device=dev, dtype=torch.float32)
+        box0 = batch.agent_boxes[:, 0].index_select(0, idx).float()  # (N, A, 5)
+        vel = batch.agent_velocity.index_select(0, idx).float()  # (N, A, 2)
+        boxes = box0[:, None].repeat(1, len(t), 1, 1)
+        boxes[..., :2] = boxes[..., :2] + t[None, :, None, None] * vel[:, None]
+        valid = batch.agent_valid[:, 0].index_select(0, idx)[:, None, :].expand(N, len(t), -1)
+    valid = valid & batch.agent_mask.index_select(0, idx)[:, None, :]
+    if agent_types is not None:
+        keep = torch.isin(batch.agent_types, torch.tensor(agent_types, device=dev))
+        valid = valid & keep.index_select(0, idx)[:, None, :]
+    return boxes, valid
+
+
+def object_distances(
+    x0: Tensor,
+    batch: SceneBatch,
+    scene_index: Tensor,
+    forecast: Forecast = "logged",
+    lookahead_s: Sequence[float] = (),
+    agent_types: Sequence[int] | None = None,
+    pose_dt: float = POSE_DT,
+    agent_dt: float = AGENT_DT,
+) -> tuple[Tensor, Tensor]:
+    """Signed distances between `ego_boxes` of the planned poses and `object_boxes` (every pair).
+
+    Args:
+        x0: (N, H, 3) poses; the others as `ego_boxes` and `object_boxes`.
+
+    Returns:
+        d (N, K, A) metres (negative: penetration depth) and valid (N, K, A), K = H * (1 +
+        len(lookahead_s)): the planned poses first, then each look-ahead's H poses.
+    """
+    boxes, valid = object_boxes(batch, scene_index, x0.shape[1], forecast, lookahead_s, agent_types, pose_dt, agent_dt)
+    ego = ego_boxes(x0, lookahead_s, pose_dt).to(boxes.device)
+    return signed_box_distance(ego.unsqueeze(2), boxes), valid
 
 
 @GUIDANCE.register
@@ -132,52 +231,24 @@ class CollisionGuidance(GuidanceOperator):
         self.agent_dt = float(agent_dt)
 
     def distances(self, x0: Tensor, context: GuidanceContext) -> tuple[Tensor, Tensor]:
-        """Signed ego-object box distances at the planned times (and their look-aheads).
+        """`object_distances` of the planned poses with this operator's settings.
 
         Args:
             x0: (N, H, 3) poses, metres / radians.
 
         Returns:
-            d (N, H * (1 + len(lookahead_s)), A) metres and valid of the same shape (object
-            present and selected); the planned poses first, then each look-ahead's H poses.
+            d (N, H * (1 + len(lookahead_s)), A) metres and valid of the same shape.
         """
-        batch, idx = context.batch, context.scene_index.to(x0.device)
-        N, H = x0.shape[:2]
-        T = batch.agent_boxes.shape[1]
-        taus = (0.0,) + self.lookahead_s
-        # object times: pose time + tau, (K,) with K = H * len(taus)
-        times = torch.cat([torch.arange(1, H + 1, dtype=torch.float64) * self.pose_dt + tau for tau in taus])
-        if self.forecast == "logged":
-            steps = torch.round(times / self.agent_dt).long().clamp(max=T - 1).to(x0.device)
-            boxes = batch.agent_boxes.index_select(1, steps).index_select(0, idx).float()  # (N, K, A, 5)
-            valid = batch.agent_valid.index_select(1, steps).index_select(0, idx)
-        else:
-            t = times.to(device=x0.device, dtype=torch.float32)
-            box0 = batch.agent_boxes[:, 0].index_select(0, idx).float()  # (N, A, 5)
-            vel = batch.agent_velocity.index_select(0, idx).float()  # (N, A, 2)
-            boxes = box0[:, None].repeat(1, len(t), 1, 1)
-            boxes[..., :2] = boxes[..., :2] + t[None, :, None, None] * vel[:, None]
-            valid = batch.agent_valid[:, 0].index_select(0, idx)[:, None, :].expand(N, len(t), -1)
-        valid = valid & batch.agent_mask.index_select(0, idx)[:, None, :]
-        if self.agent_types is not None:
-            keep = torch.isin(batch.agent_types, torch.tensor(self.agent_types, device=batch.agent_types.device))
-            valid = valid & keep.index_select(0, idx)[:, None, :]
-        x0 = x0.float()
-        heading = x0[..., 2]
-        forward = torch.stack([torch.cos(heading), torch.sin(heading)], -1)  # (N, H, 2)
-        center = x0[..., :2] + PACIFICA.rear_axle_to_center * forward
-        if len(taus) > 1:
-            # speed into each pose (the t0 pose is the origin), projected like the TTC's ego box
-            prev = torch.cat([torch.zeros_like(x0[:, :1, :2]), x0[:, :-1, :2]], 1)
-            speed = torch.linalg.vector_norm(x0[..., :2] - prev, dim=-1) / self.pose_dt  # (N, H)
-            center = torch.cat([center + (tau * speed)[..., None] * forward for tau in taus], 1)
-            heading = heading.repeat(1, len(taus))
-        K = center.shape[1]
-        ego = torch.cat(
-            [center, heading[..., None], center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, K, 2)], -1
+        return object_distances(
+            x0,
+            context.batch,
+            context.scene_index,
+            forecast=self.forecast,
+            lookahead_s=self.lookahead_s,
+            agent_types=self.agent_types,
+            pose_dt=self.pose_dt,
+            agent_dt=self.agent_dt,
         )
-        d = signed_box_distance(ego.unsqueeze(2), boxes)  # (N, K, A)
-        return d, valid
 
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
         """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
