@@ -10,6 +10,7 @@ at t0, as PDM-Closed and the forecast selector use it: fair in evaluation).
 
 from __future__ import annotations
 
+import math
 from typing import Literal, Sequence
 
 import torch
@@ -252,16 +253,37 @@ class CollisionGuidance(GuidanceOperator):
 
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
         """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
-        d, valid = self.distances(x0, context)
-        if d.shape[-1] == 0:
-            return (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
-        barrier = F.softplus((self.margin_m - d) / self.temperature_m) * valid
+        boxes, valid = object_boxes(
+            context.batch,
+            context.scene_index,
+            x0.shape[1],
+            self.forecast,
+            self.lookahead_s,
+            self.agent_types,
+            self.pose_dt,
+            self.agent_dt,
+        )
+        ego = ego_boxes(x0, self.lookahead_s, self.pose_dt).to(boxes.device)  # (N, K, 5)
+        N, A = x0.shape[0], boxes.shape[2]
+        zero = (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
+        if A == 0:
+            return zero
+        rows = torch.arange(N, device=boxes.device)
+        if self.trigger != "always":
+            # Which samples the trigger selects needs the distances of the close pairs only: a
+            # pair whose circumscribed circles are farther apart than the bound cannot be under
+            # it. The energy is then summed over every pair of the selected samples, exactly as
+            # over all samples (the others cost 0), at a fraction of the pairs.
+            bound = self.margin_m if self.trigger == "near" else 0.0
+            reach = 0.5 * torch.hypot(boxes[..., 3], boxes[..., 4]) + 0.5 * math.hypot(PACIFICA.length, PACIFICA.width)
+            gap = torch.linalg.vector_norm(boxes[..., :2] - ego[:, :, None, :2].detach(), dim=-1) - reach
+            n, k, a = torch.nonzero(valid & (gap < bound), as_tuple=True)
+            with torch.no_grad():
+                d_close = signed_box_distance(ego[n, k].detach(), boxes[n, k, a])
+            rows = torch.unique(n[d_close < bound])
+            if rows.numel() == 0:
+                return zero
+        d = signed_box_distance(ego[rows].unsqueeze(2), boxes[rows])  # (R, K, A)
+        barrier = F.softplus((self.margin_m - d) / self.temperature_m) * valid[rows]
         energy = barrier.sum(-1).mean(-1)  # mean over the poses and their look-aheads
-        low = torch.where(valid, d.detach(), torch.full_like(d, float("inf"))).flatten(1).amin(1)
-        if self.trigger == "always":
-            on = torch.ones_like(low, dtype=torch.bool)
-        elif self.trigger == "near":
-            on = low < self.margin_m
-        else:
-            on = low < 0.0
-        return torch.where(on, energy, torch.zeros_like(energy)).to(x0.dtype)
+        return zero.index_add(0, rows, energy.to(zero.dtype))

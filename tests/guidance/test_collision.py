@@ -187,3 +187,35 @@ def test_lookahead_guidance_slows_the_plan_behind_a_stopped_car():
     assert (after[0, :, 1] - plan[0, :, 1]).abs().max() < 0.5  # not mainly a swerve
     with pytest.raises(ValueError, match="lookahead_s"):
         CollisionGuidance(lookahead_s=[0.0])
+
+
+@pytest.mark.parametrize("trigger", ["always", "near", "overlap"])
+@pytest.mark.parametrize("lookahead", [(), (0.3, 0.9)])
+def test_cost_equals_the_dense_barrier_over_every_pair(trigger, lookahead):
+    # many objects around plans that weave through them; the definition, over every pair
+    rng = np.random.default_rng(1)
+    cars = [
+        AgentSpec(float(x), float(y), heading=float(h), speed=float(v))
+        for x, y, h, v in zip(
+            rng.uniform(0, 40, 8), rng.uniform(-3, 5, 8), rng.uniform(-0.5, 0.5, 8), rng.uniform(0, 6, 8)
+        )
+    ]
+    batch = collate_scenes([straight_road_scene(speed=5.0, agents=cars) for _ in range(3)])
+    ctx = GuidanceContext(batch, torch.arange(3).repeat_interleave(4))
+    noise = torch.from_numpy(rng.normal(0, 1.0, (12, 8, 3))).float() * torch.tensor([1.0, 1.0, 0.1])
+    noise[::2, :, 1] += 25.0  # every other plan far to the side of every object: not triggered
+    plan = (straight_plan(5.0)[None] + noise).requires_grad_(True)
+    for forecast in ("logged", "constant_velocity"):
+        op = CollisionGuidance(trigger=trigger, lookahead_s=lookahead, forecast=forecast)
+        d, valid = op.distances(plan, ctx)
+        energy = (torch.nn.functional.softplus((op.margin_m - d) / op.temperature_m) * valid).sum(-1).mean(-1)
+        low = torch.where(valid, d, torch.full_like(d, float("inf"))).flatten(1).amin(1).detach()
+        on = {"always": torch.ones(12, dtype=torch.bool), "near": low < op.margin_m, "overlap": low < 0}[trigger]
+        dense = torch.where(on, energy, torch.zeros_like(energy))
+        cost = op.cost(plan, ctx)
+        torch.testing.assert_close(cost, dense, atol=1e-6, rtol=1e-6)
+        if trigger != "always":
+            assert 0 < int(on.sum()) < 12  # some samples are selected, some not
+        (g1,) = torch.autograd.grad(cost.sum(), plan)
+        (g2,) = torch.autograd.grad(dense.sum(), plan)
+        torch.testing.assert_close(g1, g2, atol=1e-6, rtol=1e-5)
