@@ -39,8 +39,29 @@ init_args:
     - class_path: DrivableAreaGuidance
       init_args:
         schedule: {num_guided_steps: 3, inner_iterations: 5}
+    # Not in the paper: collision guidance against constant-velocity forecasts of the t0 objects
+    # (what PDM-Closed and the forecast selector know; never the logged futures), with the PDM
+    # score's TTC look-aheads (the ego box also moved forward by speed x 0.3 / 0.6 / 0.9 s), on its
+    # own 5 gradient steps on each of the last 3 sampler steps, after the drivable-area ones. On the
+    # default run's test split, seeds 0 / 1: PDMS 87.47 / 84.21 -> 89.78 / 87.66, NC 94.65 -> 96.90,
+    # TTC 88.90 -> 92.70, comfort 99.5 -> 96.8 (docs/planner.md, "Collision guidance in the
+    # default"); configs/ablation/no_collision_guidance.yaml is the planner without it.
+    - class_path: CollisionGuidance
+      init_args:
+        forecast: constant_velocity
+        lookahead_s: [0.3, 0.6, 0.9]
+        schedule: {num_guided_steps: 3, inner_iterations: 5}
+    # a last drivable-area pass on the last sampler step: collision guidance can push a plan off
+    # the road (without it DA violations rose from 0.3 to 2.1 %)
+    - class_path: DrivableAreaGuidance
+      init_args:
+        schedule: {num_guided_steps: 1, inner_iterations: 5}
     # Not in the paper: the trained plans that break the curvature bound turn tighter than the
     # 6 m radius at 1-3 m/s; this bends them back under it on the last sampler step, with its own
-    # ten steps of 0.01 (physical rate 8.4 % -> 0.2 %, PDMS -0.4 on the default run; docs/planner.md).
+    # small steps of 0.01 (physical rate 8.4 % -> 0.2 %, PDMS -0.4 on the default run without
+    # collision guidance, ten steps; docs/planner.md). Sixty steps, since the collision guidance's
+    # swerves break the bound more often (physical rate 1.2 % with ten, 0.3 % with sixty).
     # configs/ablation/paper_guidance.yaml is the paper's drivable-area-only row.
     - class_path: CurvatureGuidance
+      init_args:
+        schedule: {num_guided_steps: 1, step_size: 0.01, inner_iterations: 60}
