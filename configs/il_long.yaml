@@ -6,7 +6,9 @@
 # minutes): 34:11 wall, 3,074 CPU-s; test PDMS 88.22 (91.52 with candidate selection of 8, 92.98
 # of 64), real CommonRoad windows 83.28 (DAC 100). At il.yaml's lr 6e-4, which it inherits since
 # session 6 (guidance of before session 6): 35:32 wall, 3,174 CPU-s; test 89.43 (NC 96.4, TTC
-# 88.6), test-hard 86.55, real windows 81.47 (docs/planner.md, "The long recipe at lr 6e-4").
+# 88.6), test-hard 86.55, real windows 81.47; with the guidance as shipped since session 6
+# (collision guidance) test 90.53, and 93.98 with candidate selection of 8 (PDM-Closed 92.73)
+# (docs/planner.md, "The long recipe at lr 6e-4").
 #   feax fit --config configs/il.yaml --config configs/il_long.yaml
 trainer:
   check_val_every_n_epoch: 1    # the learning curve: val PDMS per epoch
