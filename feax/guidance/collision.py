@@ -10,7 +10,6 @@ at t0, as PDM-Closed and the forecast selector use it: fair in evaluation).
 
 from __future__ import annotations
 
-import math
 from typing import Literal, Sequence
 
 import torch
@@ -171,6 +170,25 @@ def object_distances(
     return signed_box_distance(ego.unsqueeze(2), boxes), valid
 
 
+def close_pairs(ego: Tensor, boxes: Tensor, valid: Tensor, bound: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Indices of the valid ego-object pairs that can be closer than `bound`.
+
+    A pair whose circumscribed circles are farther apart than `bound` has a signed box distance
+    above it, so only the returned pairs need the exact distance.
+
+    Args:
+        ego: (N, K, 5) ego boxes; boxes: (N, K, A, 5) object boxes; valid: (N, K, A) bool;
+        bound: metres.
+
+    Returns:
+        n, k, a: (E,) int64 indices of the candidate pairs.
+    """
+    reach = 0.5 * torch.hypot(boxes[..., 3], boxes[..., 4]) + 0.5 * torch.hypot(ego[..., 3], ego[..., 4])[..., None]
+    gap = torch.linalg.vector_norm(boxes[..., :2] - ego[:, :, None, :2].detach(), dim=-1) - reach.detach()
+    n, k, a = torch.nonzero(valid & (gap < bound), as_tuple=True)
+    return n, k, a
+
+
 @GUIDANCE.register
 class CollisionGuidance(GuidanceOperator):
     """Pushes the ego box away from other objects' boxes at the planned times.
@@ -275,9 +293,7 @@ class CollisionGuidance(GuidanceOperator):
             # it. The energy is then summed over every pair of the selected samples, exactly as
             # over all samples (the others cost 0), at a fraction of the pairs.
             bound = self.margin_m if self.trigger == "near" else 0.0
-            reach = 0.5 * torch.hypot(boxes[..., 3], boxes[..., 4]) + 0.5 * math.hypot(PACIFICA.length, PACIFICA.width)
-            gap = torch.linalg.vector_norm(boxes[..., :2] - ego[:, :, None, :2].detach(), dim=-1) - reach
-            n, k, a = torch.nonzero(valid & (gap < bound), as_tuple=True)
+            n, k, a = close_pairs(ego, boxes, valid, bound)
             with torch.no_grad():
                 d_close = signed_box_distance(ego[n, k].detach(), boxes[n, k, a])
             rows = torch.unique(n[d_close < bound])

@@ -17,15 +17,14 @@ expert kept clear of.
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch
 from torch import Tensor
 
-from feax.guidance.collision import ego_boxes, object_boxes, signed_box_distance
+from feax.guidance.collision import close_pairs, ego_boxes, object_boxes, signed_box_distance
 from feax.regularisers.base import REGULARISERS, Regulariser
-from feax.types import PACIFICA, SceneBatch
+from feax.types import SceneBatch
 
 
 @REGULARISERS.register
@@ -37,7 +36,8 @@ class CollisionRegulariser(Regulariser):
         weight: loss weight the planner applies (the loss is in m^2).
         margin_m: clearance (m) below which a pose-object pair counts, unless the expert was
             closer (then the expert's distance is the bound).
-        lookahead_s: TTC-style look-aheads (s), see `object_distances`; () = the poses only.
+        lookahead_s: TTC-style look-aheads (s), see `feax.guidance.collision.ego_boxes`; () = the
+            poses only.
         agent_types: object type codes to keep (None: all).
     """
 
@@ -64,11 +64,9 @@ class CollisionRegulariser(Regulariser):
         boxes, valid = object_boxes(batch, idx, H, "logged", self.lookahead_s, self.agent_types)  # (B, K, A, 5)
         pred = ego_boxes(x0, self.lookahead_s)  # (B, K, 5)
         K = pred.shape[1]
-        # exact distances only where the circumscribed circles come within the margin: the
-        # other pairs are farther than the margin apart and cost 0 (most of the B x K x A pairs)
-        reach = 0.5 * torch.hypot(boxes[..., 3], boxes[..., 4]) + 0.5 * math.hypot(PACIFICA.length, PACIFICA.width)
-        gap = torch.linalg.vector_norm(boxes[..., :2] - pred[:, :, None, :2].detach(), dim=-1) - reach
-        b, k, a = torch.nonzero(valid & (gap < self.margin_m), as_tuple=True)
+        # exact distances only for the pairs that can come within the margin: the others cost 0
+        # (most of the B x K x A pairs)
+        b, k, a = close_pairs(pred, boxes, valid, self.margin_m)
         if b.numel() == 0:
             return (x0 * 0).sum((1, 2))
         d = signed_box_distance(pred[b, k], boxes[b, k, a])
