@@ -269,18 +269,29 @@ class CollisionGuidance(GuidanceOperator):
             agent_dt=self.agent_dt,
         )
 
+    def _object_boxes(self, context: GuidanceContext, num_poses: int) -> tuple[Tensor, Tensor]:
+        """`object_boxes` with this operator's settings, built once per sampling call: they depend
+        on the scenes only, not on the plan, and `cost` runs on every inner guidance step."""
+        key = (
+            f"CollisionGuidance/boxes/{self.forecast}/{self.lookahead_s}/{self.agent_types}/"
+            f"{self.pose_dt}/{self.agent_dt}/{num_poses}"
+        )
+        if key not in context.cache:
+            context.cache[key] = object_boxes(
+                context.batch,
+                context.scene_index,
+                num_poses,
+                self.forecast,
+                self.lookahead_s,
+                self.agent_types,
+                self.pose_dt,
+                self.agent_dt,
+            )
+        return context.cache[key]
+
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
         """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
-        boxes, valid = object_boxes(
-            context.batch,
-            context.scene_index,
-            x0.shape[1],
-            self.forecast,
-            self.lookahead_s,
-            self.agent_types,
-            self.pose_dt,
-            self.agent_dt,
-        )
+        boxes, valid = self._object_boxes(context, x0.shape[1])
         ego = ego_boxes(x0, self.lookahead_s, self.pose_dt).to(boxes.device)  # (N, K, 5)
         N, A = x0.shape[0], boxes.shape[2]
         zero = (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
