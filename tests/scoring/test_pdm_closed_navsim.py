@@ -241,6 +241,14 @@ def test_batched_equals_one_at_a_time():
     torch.testing.assert_close(
         pdm_closed_trajectory(collate_scenes(scenes), chunk=2), together.trajectory, rtol=0, atol=1e-9
     )
+    # the corridor search and the scoring in groups (each padded to its own scenes): bit-equal
+    for sub_chunk in (1, 2):
+        grouped = pdm_closed(scenes, sub_chunk=sub_chunk)
+        assert torch.equal(grouped.choice, together.choice)
+        for k in ("trajectory", "proposals", "scores", "progress", "speed"):
+            assert torch.equal(getattr(grouped, k), getattr(together, k)), (sub_chunk, k)
+    with pytest.raises(ValueError, match="sub_chunk"):
+        pdm_closed(scenes, sub_chunk=0)
 
 
 @pytest.mark.parametrize("limit", [float("nan"), 0.0, 9.0])

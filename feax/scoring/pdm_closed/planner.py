@@ -131,18 +131,19 @@ class _LeadObjects:
         self.progress, self.paths, self.n, self.length = bt.progress, bt.paths, bt.n, bt.length
 
 
-def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadObjects]:
+def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Corridor hits of every forecast map and the hit objects' progress along each path.
 
     Returns:
         hits (B, 3, 26, Nh) bool (collided objects removed), progress (B, 3, 26, Nh) of the
-        hit centroids (0 elsewhere), and the Nh compacted objects.
+        hit centroids (0 elsewhere), and the Nh compacted objects: (B, Nh) index into the
+        scene's forecast objects and (B, Nh) bool "a real object" (`_LeadObjects`).
     """
     B, N = bt.B, bt.N
     if N == 0:
         sel = torch.zeros(B, 0, dtype=torch.long)
         empty = torch.zeros(B, NUM_PATHS, NUM_MAPS, 0)
-        return empty.bool(), empty.double(), _LeadObjects(bt, sel, sel.bool())
+        return empty.bool(), empty.double(), sel, sel.bool()
     usable = bt.mask & ~bt.collided  # (B, N)
     moving = (bt.dxy != 0).any(-1)
     # queries (scene, path, map, object): every map for moving objects, map 0 for the others
@@ -170,7 +171,12 @@ def _lead_candidates(bt: "_Batch", maps: tuple) -> tuple[Tensor, Tensor, _LeadOb
         bound = math.sqrt(2) * HW + torch.hypot(maps[4][bi, mi, on], maps[5][bi, mi, on]) + 1e-6
         out = _project_near(xy, rows, n, r, pts, bound)
         prog[bi, pi, mi, ni] = out
-    return hits, prog, _LeadObjects(bt, sel, valid)
+    return hits, prog, sel, valid
+
+
+def _pad_last(x: Tensor, n: int) -> Tensor:
+    """(..., m) -> (..., n) padded with zeros (False) at the end."""
+    return torch.nn.functional.pad(x, (0, n - x.shape[-1])) if x.shape[-1] < n else x
 
 
 def _leads(
@@ -296,11 +302,20 @@ def _path_poses(bt: _Batch, path_idx: Tensor, progress: Tensor) -> Tensor:
     return _interp(rows, states, n, progress.reshape(B * P, L * T)).reshape(B, P, L, T, 3)
 
 
-def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> PDMClosedOutput:
+def pdm_closed(
+    scenes: Sequence[Scene], dtype: torch.dtype = torch.float64, sub_chunk: int = 32
+) -> PDMClosedOutput:
     """PDM-Closed of many scenes at once (the implementation behind `pdm_closed_trajectory`).
+
+    The IDM unroll and the simulation run on all B scenes in one go (their cost is mostly the
+    per-operation overhead, which a larger batch shares); the corridor search and the
+    proposals' scoring run on consecutive groups of `sub_chunk` scenes, each padded only to its
+    own largest scene (their padded work grows with the batch's largest map and corridor).
+    Neither choice changes a result.
 
     Args:
         scenes: B scenes (each needs a centerline of at least 2 vertices).
+        sub_chunk: scenes per group of the corridor search and of the scoring.
 
     Returns:
         PDMClosedOutput (float64 tensors; `trajectory` in `dtype`).
@@ -308,12 +323,19 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
     scenes = list(scenes)
     if not scenes:
         raise ValueError("pdm_closed: no scenes")
+    if sub_chunk < 1:
+        raise ValueError(f"pdm_closed: sub_chunk must be >= 1, got {sub_chunk}")
     preps = [_prepare(s) for s in scenes]
     bt = _Batch(preps)
     B = bt.B
     maps = bt.maps()
-    hits, obj_prog, lead_bt = _lead_candidates(bt, maps)
-    lead_maps = tuple(v.gather(2, lead_bt.sel[:, None, :].expand(B, NUM_MAPS, -1)) for v in maps)
+    groups = [range(i, min(i + sub_chunk, B)) for i in range(0, B, sub_chunk)]
+    sub_bts = [bt if len(groups) == 1 else _Batch(preps[g.start : g.stop]) for g in groups]
+    parts = [_lead_candidates(sb, sb.maps() if sb is not bt else maps) for sb in sub_bts]
+    Nh = max(p[2].shape[1] for p in parts)
+    hits, obj_prog, sel, valid = (torch.cat([_pad_last(p[k], Nh) for p in parts]) for k in range(4))
+    lead_bt = _LeadObjects(bt, sel, valid)
+    lead_maps = tuple(v.gather(2, sel[:, None, :].expand(B, NUM_MAPS, -1)) for v in maps)
     # 40-step unroll of all 15 proposals
     path_idx = torch.arange(NUM_PATHS).expand(B, NUM_PATHS)
     target = bt.targets[:, None, :].expand(B, NUM_PATHS, NUM_SPEEDS)
@@ -337,15 +359,16 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
     speed = torch.cat([v[..., None], hv], -1)
     poses = _path_poses(bt, path_idx, prog).reshape(B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)
     # simulate and score the 15 proposals on the forecast (EP normalised over the 15)
-    batch = collate_scenes(scenes)
-    fb = _forecast_batch(batch, bt)
-    s0 = initial_states(batch.ego_velocity.double(), batch.ego_acceleration.double()).repeat_interleave(
-        NUM_PROPOSALS, 0
-    )
+    batches = [collate_scenes(scenes[g.start : g.stop]) for g in groups]
+    v0 = torch.cat([b.ego_velocity for b in batches]).double()
+    a0 = torch.cat([b.ego_acceleration for b in batches]).double()
+    s0 = initial_states(v0, a0).repeat_interleave(NUM_PROPOSALS, 0)
     states = simulate(s0, poses.reshape(B * NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, 3)).reshape(
         B, NUM_PROPOSALS, NUM_PROPOSAL_STEPS + 1, -1
     )
-    pdms = candidate_pdms(fb, states)
+    pdms = torch.cat(
+        [candidate_pdms(_forecast_batch(b, sb), states[g.start : g.stop]) for g, b, sb in zip(groups, batches, sub_bts)]
+    )
     choice = pdms.argmax(1)  # first index on ties
     # the chosen proposal alone to 5 s, with a fresh lead buffer at every refresh
     cp, cl = choice // NUM_SPEEDS, choice % NUM_SPEEDS
@@ -384,14 +407,15 @@ def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64) -> P
 
 
 def pdm_closed_trajectory(
-    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 32
+    scenes: Scene | Sequence[Scene] | SceneBatch, dtype: torch.dtype = torch.float64, chunk: int = 128
 ) -> Tensor:
     """PDM-Closed reference poses.
 
     Args:
         scenes: one Scene, a list of scenes, or a SceneBatch (its padded arrays are unpadded
             per scene first).
-        chunk: scenes planned per batched call, grouped by their polygon sizes (results do not
+        chunk: scenes planned per batched call (`pdm_closed`, whose corridor search and scoring
+            go on in groups of 32 of them), grouped by their polygon sizes (results do not
             depend on either).
 
     Returns:
