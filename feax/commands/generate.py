@@ -14,6 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from feax.data.synthetic.generate import (  # startup
         DEFAULT_REFERENCE_SPLITS,
         DEFAULT_SIZES,
+        REFERENCE_CPU_S,
     )
 
     parser.add_argument(
@@ -38,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--reference-splits",
         default=",".join(DEFAULT_REFERENCE_SPLITS),
         help="comma-separated splits that get the PDM-Closed reference at generation, or 'none' / 'all' "
-        "(default %(default)s; ~0.3 s per scene per core)",
+        f"(default %(default)s; ~{REFERENCE_CPU_S} CPU-s per scene)",
     )
     parser.add_argument(
         "--curvature-filter",

@@ -76,6 +76,12 @@ class Scene:
     camera_paths: np.ndarray | None = None
     format_version: int = FORMAT_VERSION
 
+    def __post_init__(self) -> None:
+        # the file stores the limit as float32: a scene made in memory (generator, converters)
+        # holds the value its file will hold, so what is computed from it before writing (the
+        # PDM-Closed reference) is what `feax reference` computes from the file
+        self.speed_limit = float(np.float32(self.speed_limit))
+
     # ---------------------------------------------------------------------------- conversions
     @property
     def num_polygons(self) -> int:

@@ -50,8 +50,8 @@ GENERATOR = "feax.data.synthetic"
 GENERATOR_VERSION = "4"
 MAX_ATTEMPTS = 40
 DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
-# PDM-Closed costs ~0.3 s per scene on one core (30x the scene itself): computed for the
-# evaluation splits by default; train references are opt-in (`feax reference` can add them later)
+# PDM-Closed references are computed for the evaluation splits by default (REFERENCE_CPU_S below
+# each); train references are opt-in (`feax reference` can add them later)
 DEFAULT_REFERENCE_SPLITS = ("val", "test", "test-hard")
 # measured CPU-seconds per accepted scene (drafts, simulation, checks, shard writing) and per
 # PDM-Closed reference (batched over a shard's scenes), on the project's 2-core machine with
@@ -270,12 +270,12 @@ def _shard_scenes(
     return scenes, drafts, reasons
 
 
-def add_reference(scenes: list[Scene], batch: int = 32) -> None:
-    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, `batch` scenes per batched call
-    (the result does not depend on it; one scene at a time is about 5x slower per scene)."""
+def add_reference(scenes: list[Scene]) -> None:
+    """Fill `reference_trajectory` (PDM-Closed, 51 x 3) in place, batched over the scenes (the
+    result does not depend on the batching)."""
     if not scenes:
         return
-    ref = pdm_closed_trajectory(scenes, chunk=batch).detach().cpu().numpy().astype(np.float32)
+    ref = pdm_closed_trajectory(scenes).detach().cpu().numpy().astype(np.float32)
     for s, r in zip(scenes, ref):
         s.reference_trajectory = r
 

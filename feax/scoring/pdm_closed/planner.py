@@ -302,9 +302,7 @@ def _path_poses(bt: _Batch, path_idx: Tensor, progress: Tensor) -> Tensor:
     return _interp(rows, states, n, progress.reshape(B * P, L * T)).reshape(B, P, L, T, 3)
 
 
-def pdm_closed(
-    scenes: Sequence[Scene], dtype: torch.dtype = torch.float64, sub_chunk: int = 32
-) -> PDMClosedOutput:
+def pdm_closed(scenes: Sequence[Scene], dtype: torch.dtype = torch.float64, sub_chunk: int = 32) -> PDMClosedOutput:
     """PDM-Closed of many scenes at once (the implementation behind `pdm_closed_trajectory`).
 
     The IDM unroll and the simulation run on all B scenes in one go (their cost is mostly the

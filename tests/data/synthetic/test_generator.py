@@ -19,8 +19,8 @@ shapely = pytest.importorskip("shapely")
 from shapely.geometry import Point, Polygon  # noqa: E402
 from shapely.ops import unary_union  # noqa: E402
 
-from feax.data.scene import read_scenes, validate_arrays  # noqa: E402
-from feax.data.synthetic.generate import generate_dataset, generate_shard_scenes  # noqa: E402
+from feax.data.scene import read_scenes, validate_arrays, write_shard  # noqa: E402
+from feax.data.synthetic.generate import add_reference, generate_dataset, generate_shard_scenes  # noqa: E402
 from feax.data.synthetic.manifest import DatasetIntegrityError, read_manifest, split_shard_files  # noqa: E402
 from feax.data.synthetic.maps import HARD_RANGES, SCENE_TYPES, TRAIN_RANGES, build_intersection  # noqa: E402
 from feax.data.synthetic.paths import Path as SPath  # noqa: E402
@@ -252,6 +252,20 @@ def test_shard_generation_runs_on_one_torch_thread_and_restores_the_callers(monk
         torch.set_num_threads(before)
     assert len(scenes) == 2 and seen and set(seen) == {1}
     assert after == 2
+
+
+def test_references_made_at_generation_are_what_feax_reference_computes_from_the_file(tmp_path):
+    # the speed limit is stored as float32: the in-memory scene the generator plans on must hold
+    # that value, or its reference is off by float32 ulps from the one computed from the file
+    scenes, _, _ = generate_shard_scenes(0, "test", 0, 12, 12, with_reference=True)
+    assert any(np.isfinite(s.speed_limit) for s in scenes)
+    assert all(s.speed_limit == float(np.float32(s.speed_limit)) or np.isnan(s.speed_limit) for s in scenes)
+    path = tmp_path / "shard.npz"
+    write_shard(path, scenes)
+    again = read_scenes(path)
+    add_reference(again)
+    for a, b in zip(scenes, again):
+        assert np.array_equal(a.reference_trajectory, b.reference_trajectory), a.token
 
 
 def test_test_hard_split_has_narrower_lanes_than_train():
