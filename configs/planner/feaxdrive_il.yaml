@@ -42,14 +42,21 @@ init_args:
     # Not in the paper: collision guidance against constant-velocity forecasts of the t0 objects
     # (what PDM-Closed and the forecast selector know; never the logged futures), with the PDM
     # score's TTC look-aheads (the ego box also moved forward by speed x 0.3 / 0.6 / 0.9 s), on its
-    # own 5 gradient steps on each of the last 3 sampler steps, after the drivable-area ones. On the
-    # default run's test split, seeds 0 / 1: PDMS 87.47 / 84.21 -> 89.78 / 87.66, NC 94.65 -> 96.90,
-    # TTC 88.90 -> 92.70, comfort 99.5 -> 96.8 (docs/planner.md, "Collision guidance in the
-    # default"); configs/ablation/no_collision_guidance.yaml is the planner without it.
+    # own 5 gradient steps on each of the last 3 sampler steps, after the drivable-area ones.
+    # `tracked`: on the states the scorer's LQR tracker reaches from the plan (10 Hz,
+    # differentiated through the tracker), not on the planned poses: a plan clear of a car is
+    # often tracked into it (the tracker lags a hard brake or swerve); `overlap`: only samples
+    # whose tracked box meets an object move. On the default run's test split, seeds 0 / 1:
+    # PDMS 87.47 / 84.21 without collision guidance, 89.78 / 87.66 on the planned poses (session
+    # 6), 91.65 / 90.19 tracked; NC 99.1 / 98.7, TTC 97.4 / 95.8, comfort 92.5 / 89.5
+    # (docs/planner.md, "Tracked collision guidance"). configs/ablation/no_collision_guidance.yaml
+    # is the planner without it, configs/ablation/planned_collision_guidance.yaml session 6's.
     - class_path: CollisionGuidance
       init_args:
         forecast: constant_velocity
         lookahead_s: [0.3, 0.6, 0.9]
+        tracked: true
+        trigger: overlap
         schedule: {num_guided_steps: 3, inner_iterations: 5}
     # a last drivable-area pass on the last sampler step: collision guidance can push a plan off
     # the road (without it DA violations rose from 0.3 to 2.1 %)

@@ -19,6 +19,8 @@ from torch import Tensor
 from feax.geometry.boxes import box_corners
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
 from feax.guidance.update import GuidanceSchedule
+from feax.scoring.simulator import DT as SIM_DT
+from feax.scoring.simulator import StateIndex, initial_states, proposal_reference_poses, simulate
 from feax.types import AGENT_DT, PACIFICA, POSE_DT, SceneBatch
 
 Trigger = Literal["always", "near", "overlap"]
@@ -71,7 +73,9 @@ def signed_box_distance(box_a: Tensor, box_b: Tensor) -> Tensor:
     return torch.where(sat > 0, apart, sat)
 
 
-def ego_boxes(x0: Tensor, lookahead_s: Sequence[float] = (), pose_dt: float = POSE_DT) -> Tensor:
+def ego_boxes(
+    x0: Tensor, lookahead_s: Sequence[float] = (), pose_dt: float = POSE_DT, speed: Tensor | None = None
+) -> Tensor:
     """The ego footprint at each planned pose, then at each look-ahead.
 
     Args:
@@ -80,6 +84,8 @@ def ego_boxes(x0: Tensor, lookahead_s: Sequence[float] = (), pose_dt: float = PO
         lookahead_s: extra times tau (s): each pose's box also moved forward along its heading by
             v * tau, v the plan's speed into that pose (from the pose before it), as the PDM
             score's TTC projects the ego.
+        speed: optional (N, H) speed at each pose, m/s, used for v instead (e.g. a simulated
+            state's).
 
     Returns:
         (N, H * (1 + len(lookahead_s)), 5) float32 boxes (centre x, y, heading, length, width).
@@ -90,14 +96,67 @@ def ego_boxes(x0: Tensor, lookahead_s: Sequence[float] = (), pose_dt: float = PO
     forward = torch.stack([torch.cos(heading), torch.sin(heading)], -1)  # (N, H, 2)
     center = x0[..., :2] + PACIFICA.rear_axle_to_center * forward
     if lookahead_s:
-        prev = torch.cat([torch.zeros_like(x0[:, :1, :2]), x0[:, :-1, :2]], 1)
-        speed = torch.linalg.vector_norm(x0[..., :2] - prev, dim=-1) / pose_dt  # (N, H)
+        if speed is None:
+            prev = torch.cat([torch.zeros_like(x0[:, :1, :2]), x0[:, :-1, :2]], 1)
+            speed = torch.linalg.vector_norm(x0[..., :2] - prev, dim=-1) / pose_dt  # (N, H)
+        speed = speed.float()
         taus = (0.0,) + tuple(lookahead_s)
         center = torch.cat([center + (tau * speed)[..., None] * forward for tau in taus], 1)
         heading = heading.repeat(1, len(taus))
     K = center.shape[1]
     size = center.new_tensor([PACIFICA.length, PACIFICA.width]).expand(N, K, 2)
     return torch.cat([center, heading[..., None], size], -1)
+
+
+def interpolate_poses(x0: Tensor, substeps: int) -> Tensor:
+    """The planned poses at `substeps` times the rate, linear from the t0 pose (the origin).
+
+    What the simulator tracks between two planned poses (the PDM score interpolates the plan
+    linearly to 10 Hz), so a cost on these poses sees the states the scorer checks: at 2 Hz, a
+    crossing car moves about 5 m between two poses and slips between them.
+
+    Args:
+        x0: (N, H, 3) rear-axle poses at t = dt .. H * dt, metres / radians, t0 frame.
+        substeps: poses per planned interval (1: x0 itself).
+
+    Returns:
+        (N, H * substeps, 3) poses at t = dt / substeps .. H * dt, every substeps-th one a
+        planned pose; headings along the shorter turn between neighbours (not wrapped).
+    """
+    if substeps == 1:
+        return x0
+    N, H, _ = x0.shape
+    prev = torch.cat([torch.zeros_like(x0[:, :1]), x0[:, :-1]], 1)
+    f = torch.arange(1, substeps + 1, dtype=x0.dtype, device=x0.device) / substeps  # (S,)
+    # counted back from each planned pose, so that the last substep is that pose exactly
+    back = (1 - f)[:, None]
+    xy = x0[:, :, None, :2] - back * (x0[:, :, None, :2] - prev[:, :, None, :2])  # (N, H, S, 2)
+    turn = torch.atan2(torch.sin(x0[..., 2] - prev[..., 2]), torch.cos(x0[..., 2] - prev[..., 2]))
+    heading = x0[..., 2, None] - (1 - f) * turn[..., None]  # (N, H, S)
+    return torch.cat([xy, heading[..., None]], -1).reshape(N, H * substeps, 3)
+
+
+def tracked_poses(x0: Tensor, batch: SceneBatch, scene_index: Tensor) -> tuple[Tensor, Tensor]:
+    """The states the PDM score's simulator reaches when it tracks the plan, differentiably.
+
+    The plan is interpolated to the 41 tracking-reference poses and tracked by the LQR
+    controller on the kinematic bicycle model from each scene's t0 velocity and acceleration
+    (`feax.scoring.simulator`, pdms.md section 4): the states NC and TTC are scored on, which
+    lag or overshoot a plan that brakes or swerves hard.
+
+    Args:
+        x0: (N, H, 3) poses at 0.5 s spacing (the simulator's planned knots), metres / radians.
+        batch, scene_index: the scenes and (N,) the row of each plan.
+
+    Returns:
+        (N, 40, 3) rear-axle poses at t = 0.1 .. 4.0 s and (N, 40) speed, m/s.
+    """
+    idx = scene_index.to(batch.ego_velocity.device)
+    s0 = initial_states(
+        batch.ego_velocity.index_select(0, idx).to(x0.dtype), batch.ego_acceleration.index_select(0, idx).to(x0.dtype)
+    ).to(x0.device)
+    states = simulate(s0, proposal_reference_poses(x0))[:, 1:]
+    return states[..., :3], states[..., StateIndex.VELOCITY_X].abs()  # |v|: v_y is 0 in the model
 
 
 def object_boxes(
@@ -193,7 +252,8 @@ def close_pairs(ego: Tensor, boxes: Tensor, valid: Tensor, bound: float) -> tupl
 class CollisionGuidance(GuidanceOperator):
     """Pushes the ego box away from other objects' boxes at the planned times.
 
-    Cost per trajectory: mean over the H poses (and their look-aheads, `lookahead_s`) of the sum
+    Cost per trajectory: mean over the H poses (or their interpolation, `substeps`, and the
+    look-aheads of either, `lookahead_s`) of the sum
     over objects of softplus((margin_m - d) / temperature_m), with d the signed box distance
     between the ego footprint and the object's box at that pose's time (objects absent at that
     time ignored).
@@ -214,6 +274,13 @@ class CollisionGuidance(GuidanceOperator):
             the ego box at each planned pose is also moved forward along its heading by
             v * tau (v: the plan's speed into that pose, from the step before it) and compared
             with the objects at the pose's time + tau. Empty (default): the planned poses only.
+        substeps: the cost is taken on the plan interpolated linearly to this many poses per
+            planned interval, from the t0 pose (`interpolate_poses`; 5 gives the scorer's 10 Hz
+            at 2 Hz plans); 1 (default): the planned poses only.
+        tracked: take the cost on the states the PDM score's simulator reaches from the plan
+            (`tracked_poses`: 10 Hz, the look-aheads with the simulated speed), differentiated
+            through the tracker; the plan must have the simulator's 0.5 s spacing. Excludes
+            `substeps`.
         schedule: this operator's own update schedule (`GuidanceSchedule`); None (default):
             the planner's, jointly with the other operators.
     """
@@ -229,9 +296,19 @@ class CollisionGuidance(GuidanceOperator):
         agent_dt: float = AGENT_DT,
         forecast: Forecast = "logged",
         lookahead_s: Sequence[float] = (),
+        substeps: int = 1,
+        tracked: bool = False,
         schedule: GuidanceSchedule | None = None,
     ) -> None:
         super().__init__(weight, schedule)
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"CollisionGuidance.substeps must be a positive integer, got {substeps}")
+        if tracked and substeps != 1:
+            raise ValueError("CollisionGuidance: tracked states are at 10 Hz already; leave substeps at 1")
+        if tracked and abs(pose_dt - POSE_DT) > 1e-9:
+            raise ValueError(f"CollisionGuidance: tracked needs the simulator's pose_dt {POSE_DT} s, got {pose_dt}")
+        self.substeps = int(substeps)
+        self.tracked = bool(tracked)
         self.lookahead_s = tuple(float(t) for t in lookahead_s)
         if any(not t > 0 for t in self.lookahead_s):
             raise ValueError(f"CollisionGuidance.lookahead_s must hold positive times, got {list(lookahead_s)}")
@@ -248,6 +325,11 @@ class CollisionGuidance(GuidanceOperator):
         self.agent_types = None if agent_types is None else [int(t) for t in agent_types]
         self.pose_dt = float(pose_dt)
         self.agent_dt = float(agent_dt)
+
+    @property
+    def _dt(self) -> float:
+        """Seconds between the poses the cost is taken on."""
+        return SIM_DT if self.tracked else self.pose_dt / self.substeps
 
     def distances(self, x0: Tensor, context: GuidanceContext) -> tuple[Tensor, Tensor]:
         """`object_distances` of the planned poses with this operator's settings.
@@ -274,7 +356,7 @@ class CollisionGuidance(GuidanceOperator):
         on the scenes only, not on the plan, and `cost` runs on every inner guidance step."""
         key = (
             f"CollisionGuidance/boxes/{self.forecast}/{self.lookahead_s}/{self.agent_types}/"
-            f"{self.pose_dt}/{self.agent_dt}/{num_poses}"
+            f"{self._dt}/{self.agent_dt}/{num_poses}"
         )
         if key not in context.cache:
             context.cache[key] = object_boxes(
@@ -284,15 +366,20 @@ class CollisionGuidance(GuidanceOperator):
                 self.forecast,
                 self.lookahead_s,
                 self.agent_types,
-                self.pose_dt,
+                self._dt,
                 self.agent_dt,
             )
         return context.cache[key]
 
     def cost(self, x0: Tensor, context: GuidanceContext) -> Tensor:
         """(N, H, 3) poses -> (N,) barrier cost; 0 for samples the trigger excludes."""
-        boxes, valid = self._object_boxes(context, x0.shape[1])
-        ego = ego_boxes(x0, self.lookahead_s, self.pose_dt).to(boxes.device)  # (N, K, 5)
+        speed = None
+        if self.tracked:
+            poses, speed = tracked_poses(x0, context.batch, context.scene_index)
+        else:
+            poses = interpolate_poses(x0, self.substeps)
+        boxes, valid = self._object_boxes(context, poses.shape[1])
+        ego = ego_boxes(poses, self.lookahead_s, self._dt, speed).to(boxes.device)  # (N, K, 5)
         N, A = x0.shape[0], boxes.shape[2]
         zero = (x0 * 0).sum((1, 2))  # keeps the graph, zero gradient
         if A == 0:

@@ -67,6 +67,7 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "x0_curvature_paper.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
         "paper_guidance.yaml": {pl + "guidance"},
         "no_collision_guidance.yaml": {pl + "guidance"},
+        "planned_collision_guidance.yaml": {pl + "guidance"},
         "encoder_vector.yaml": {pl + "encoders"},
         "encoder_raster_vector.yaml": {pl + "encoders"},
         "no_augment.yaml": {"data.init_args.augment"},

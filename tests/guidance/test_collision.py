@@ -10,8 +10,9 @@ from shapely.geometry import Polygon
 from feax.data.scene import collate_scenes
 from feax.geometry.boxes import box_corners
 from feax.guidance import CollisionGuidance, DrivableAreaGuidance, GuidanceContext, GuidanceSchedule, guide
-from feax.guidance.collision import signed_box_distance
+from feax.guidance.collision import interpolate_poses, signed_box_distance, tracked_poses
 from feax.guidance.update import guidance_cost
+from feax.scoring import PDMScorer, StateIndex
 from feax.testing import AgentSpec, straight_road_scene
 from tests.helpers import navsim_to_metres, navsim_to_norm, straight_plan
 
@@ -187,6 +188,60 @@ def test_lookahead_guidance_slows_the_plan_behind_a_stopped_car():
     assert (after[0, :, 1] - plan[0, :, 1]).abs().max() < 0.5  # not mainly a swerve
     with pytest.raises(ValueError, match="lookahead_s"):
         CollisionGuidance(lookahead_s=[0.0])
+
+
+def test_interpolate_poses_runs_linearly_from_the_t0_pose():
+    plan = straight_plan(10.0, y=[0, 0, 0, 0, 0, 0, 1.0, 2.0], heading=[0, 0, 0, 0, 0, 3.0, -3.0, -3.0])[None]
+    fine = interpolate_poses(plan, 5)
+    assert fine.shape == (1, 40, 3)
+    torch.testing.assert_close(fine[:, 4::5], plan)  # every fifth pose is a planned one
+    torch.testing.assert_close(fine[0, 0], torch.tensor([1.0, 0.0, 0.0]))  # 0.1 s of 10 m/s from the origin
+    torch.testing.assert_close(fine[0, 32, :2], torch.tensor([33.0, 0.6]))  # 3/5 of the way from pose 6 to 7
+    # from 3.0 rad to -3.0 rad the shorter turn passes through pi (not through 0)
+    turn = 2 * math.pi - 6.0
+    h = fine[0, 31, 2]
+    torch.testing.assert_close(
+        torch.stack([h.cos(), h.sin()]), torch.tensor([math.cos(3.0 + 0.4 * turn), math.sin(3.0 + 0.4 * turn)])
+    )
+    assert interpolate_poses(plan, 1) is plan
+
+
+def test_substeps_see_a_crossing_car_between_the_planned_poses():
+    # a car crossing the ego's path at 20 m/s: 10 m on between two planned poses, where it is
+    # 1.75 m clear of the ego box; in between (t = 1.2 s) the boxes overlap
+    scene = straight_road_scene(agents=[AgentSpec(13.0, -25.0, heading=math.pi / 2, speed=20.0)])
+    ctx = _ctx(scene)
+    plan = straight_plan(10.0)[None]
+    coarse, fine = CollisionGuidance(), CollisionGuidance(substeps=5)
+    assert coarse.cost(plan, ctx).item() == 0.0
+    assert fine.cost(plan, ctx).item() > 0.1  # a mean over 40 poses, several of them overlapping
+    with pytest.raises(ValueError, match="substeps"):
+        CollisionGuidance(substeps=0)
+
+
+def test_tracked_cost_sees_the_simulators_overshoot():
+    # a plan braking from 10 m/s to a stop at 15 m (t = 3 s), 2 m short of a parked car's rear:
+    # the tracker lags the braking and runs into the car, which the scorer counts (NC 0)
+    scene = straight_road_scene(speed=10.0, agents=[AgentSpec(23.0, 0.0, speed=0.0, length=4.0, width=2.0)])
+    ctx = _ctx(scene)
+    t = torch.arange(1, 9) * 0.5
+    x = torch.where(t < 3.0, 10 * t - (5 / 3) * t**2, torch.tensor(15.0))
+    plan = torch.stack([x, torch.zeros(8), torch.zeros(8)], -1)[None].requires_grad_(True)
+    result = PDMScorer().score(ctx.batch, plan.detach().double()[:, None])
+    assert result.nc.item() == 0.0
+    # the tracked states are the scorer's own simulation of the plan
+    poses, speed = tracked_poses(plan, ctx.batch, ctx.scene_index)
+    sim = PDMScorer().simulate(ctx.batch, plan.detach().double()[:, None])[:, 1, 1:]
+    torch.testing.assert_close(poses.double(), sim[..., :3], atol=1e-4, rtol=0)
+    torch.testing.assert_close(speed.double(), sim[..., StateIndex.VELOCITY_X].abs(), atol=1e-4, rtol=0)
+    # the planned poses (at 10 Hz too) stay clear of the car; the tracked ones overlap it
+    assert CollisionGuidance(trigger="overlap", substeps=5).cost(plan, ctx).item() == 0.0
+    cost = CollisionGuidance(trigger="overlap", tracked=True).cost(plan, ctx)
+    assert cost.item() > 0.0
+    (grad,) = torch.autograd.grad(cost.sum(), plan)
+    assert torch.isfinite(grad).all() and grad[0, :, 0].abs().sum() > 0  # through the tracker
+    with pytest.raises(ValueError, match="substeps"):
+        CollisionGuidance(tracked=True, substeps=5)
 
 
 @pytest.mark.parametrize("trigger", ["always", "near", "overlap"])
