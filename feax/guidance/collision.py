@@ -20,7 +20,7 @@ from feax.geometry.boxes import box_corners
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
 from feax.guidance.update import GuidanceSchedule
 from feax.scoring.simulator import DT as SIM_DT
-from feax.scoring.simulator import StateIndex, initial_states, proposal_reference_poses, simulate
+from feax.scoring.simulator import StateIndex, track_plans
 from feax.types import AGENT_DT, PACIFICA, POSE_DT, SceneBatch
 
 Trigger = Literal["always", "near", "overlap"]
@@ -152,10 +152,9 @@ def tracked_poses(x0: Tensor, batch: SceneBatch, scene_index: Tensor) -> tuple[T
         (N, 40, 3) rear-axle poses at t = 0.1 .. 4.0 s and (N, 40) speed, m/s.
     """
     idx = scene_index.to(batch.ego_velocity.device)
-    s0 = initial_states(
-        batch.ego_velocity.index_select(0, idx).to(x0.dtype), batch.ego_acceleration.index_select(0, idx).to(x0.dtype)
-    ).to(x0.device)
-    states = simulate(s0, proposal_reference_poses(x0))[:, 1:]
+    velocity = batch.ego_velocity.index_select(0, idx).to(x0.device, x0.dtype)
+    acceleration = batch.ego_acceleration.index_select(0, idx).to(x0.device, x0.dtype)
+    states = track_plans(x0, velocity, acceleration)[:, 1:]
     return states[..., :3], states[..., StateIndex.VELOCITY_X].abs()  # |v|: v_y is 0 in the model
 
 

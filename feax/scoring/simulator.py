@@ -324,6 +324,20 @@ def simulate(initial_state: Tensor, reference: Tensor) -> Tensor:
     return torch.stack(out, 1)
 
 
+def track_plans(plans: Tensor, velocity: Tensor, acceleration: Tensor) -> Tensor:
+    """What the scorer's tracker makes of plans: their 41 tracking-reference poses
+    (`proposal_reference_poses`) tracked from the t0 state (`initial_states`, `simulate`).
+
+    Args:
+        plans: (M, H, 3) poses at t = 0.5 .. 0.5 H s in the t0 rear-axle frame, metres / radians.
+        velocity, acceleration: (M, 2) body-frame t0 velocity (m/s) and acceleration (m/s^2).
+
+    Returns:
+        (M, 41, 11) states at t = 0 .. 4 s, row 0 the initial state; differentiable in `plans`.
+    """
+    return simulate(initial_states(velocity, acceleration), proposal_reference_poses(plans))
+
+
 def initial_states(velocity: Tensor, acceleration: Tensor) -> Tensor:
     """s_0 at the origin of the t0 rear-axle frame.
 

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from feax.scoring.pdm_closed import candidate_pdms, constant_velocity_forecast
-from feax.scoring.simulator import NUM_STATES, initial_states, proposal_reference_poses, simulate
+from feax.scoring.simulator import NUM_STATES, track_plans
 from feax.scoring.subscores import V1_WEIGHTS
 from feax.selectors.base import SELECTORS, Selector
 from feax.types import NUM_POSES, SceneBatch
@@ -53,10 +53,10 @@ class ForecastPDMSelector(Selector):
         finite = torch.isfinite(trajectories).flatten(2).all(-1)
         traj = torch.where(finite[..., None, None], trajectories, torch.zeros_like(trajectories)).to(self.dtype)
         forecast = constant_velocity_forecast(batch)
-        poses = proposal_reference_poses(traj.reshape(B * G, H, 3))  # (B*G, 41, 3)
-        s0 = initial_states(batch.ego_velocity.to(self.dtype), batch.ego_acceleration.to(self.dtype)).repeat_interleave(
-            G, 0
-        )
-        states = simulate(s0, poses).reshape(B, G, NUM_STATES, -1)
+        states = track_plans(
+            traj.reshape(B * G, H, 3),
+            batch.ego_velocity.to(self.dtype).repeat_interleave(G, 0),
+            batch.ego_acceleration.to(self.dtype).repeat_interleave(G, 0),
+        ).reshape(B, G, NUM_STATES, -1)
         scores = candidate_pdms(forecast, states, self.weights).to(trajectories.dtype)
         return torch.where(finite, scores, torch.full_like(scores, -1.0))
