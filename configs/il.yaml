@@ -1,14 +1,16 @@
-# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 13 minutes from an
+# FeaXDrive-IL on the embedded synthetic benchmark, sized for a CPU (about 14 minutes from an
 # empty data cache on 2 quiet cores, generation included; README "Set up"): trajectory-centric x0
 # prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
 # see planner/feaxdrive_il.yaml) and scene augmentation (below) in training; at evaluation
 # drivable-area guidance on the last 3 of 5 DDIM steps, and feax's collision guidance (against
-# constant-velocity forecasts, with TTC look-aheads) and curvature guidance, neither in the paper.
+# constant-velocity forecasts, with TTC look-aheads, on the states the scorer's tracker reaches
+# from the plan) and curvature guidance, neither in the paper.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
 # Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);
 # this file itself is the last row (+ drivable-area, collision and curvature guidance; ablation/paper_guidance.yaml:
-# the paper's drivable-area-only row; ablation/no_collision_guidance.yaml: without collision guidance).
+# the paper's drivable-area-only row; ablation/no_collision_guidance.yaml: without collision guidance;
+# ablation/planned_collision_guidance.yaml: collision guidance on the planned poses, as in session 6).
 # Paper-size GPU variants: configs/paper/.
 # Only what differs from the defaults of Lightning's Trainer and of each class is written here.
 seed_everything: 0
