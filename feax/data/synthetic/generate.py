@@ -55,11 +55,12 @@ DEFAULT_SIZES = {"train": 8000, "val": 250, "test": 1000, "test-hard": 500}
 DEFAULT_REFERENCE_SPLITS = ("val", "test", "test-hard")
 # measured CPU-seconds per accepted scene (drafts, simulation, checks, shard writing) and per
 # PDM-Closed reference (batched over a shard's scenes), on the project's 2-core machine with
-# generator v4 (`python bench/bench_generate.py --scenes 200 --workers 1 --reference 64` at load
-# 1-2: 0.028 s per scene, 0.023 s per reference); they set the time a generation announces before
-# it starts (`estimate_generation`)
+# generator v4 (`python bench/bench_generate.py --scenes 200 --workers 1 --reference 64`: 0.028 s
+# per scene at load 1-2 on 2026-12-17; on 2026-12-24, quiet, 0.026 s per scene and 0.007-0.012 s
+# per reference after PDM-Closed's batching of session 7); they set the time a generation
+# announces before it starts (`estimate_generation`)
 SCENE_CPU_S = 0.03
-REFERENCE_CPU_S = 0.025
+REFERENCE_CPU_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ def estimate_generation(
 
     >>> e = estimate_generation({"train": 1000, "test": 100}, reference_splits=["test"], workers=2)
     >>> (e.scenes, e.references, e.workers, round(e.cpu_s), round(e.wall_s))
-    (1100, 100, 2, 36, 18)
+    (1100, 100, 2, 34, 17)
     """
     plan = shard_plan(sizes, shard_size)
     refs = set(reference_splits)
