@@ -127,12 +127,11 @@ def interpolate_poses(x0: Tensor, substeps: int) -> Tensor:
         return x0
     N, H, _ = x0.shape
     prev = torch.cat([torch.zeros_like(x0[:, :1]), x0[:, :-1]], 1)
-    f = torch.arange(1, substeps + 1, dtype=x0.dtype, device=x0.device) / substeps  # (S,)
     # counted back from each planned pose, so that the last substep is that pose exactly
-    back = (1 - f)[:, None]
-    xy = x0[:, :, None, :2] - back * (x0[:, :, None, :2] - prev[:, :, None, :2])  # (N, H, S, 2)
+    back = 1 - torch.arange(1, substeps + 1, dtype=x0.dtype, device=x0.device) / substeps  # (S,)
+    xy = x0[:, :, None, :2] - back[:, None] * (x0[:, :, None, :2] - prev[:, :, None, :2])  # (N, H, S, 2)
     turn = torch.atan2(torch.sin(x0[..., 2] - prev[..., 2]), torch.cos(x0[..., 2] - prev[..., 2]))
-    heading = x0[..., 2, None] - (1 - f) * turn[..., None]  # (N, H, S)
+    heading = x0[..., 2, None] - back * turn[..., None]  # (N, H, S)
     return torch.cat([xy, heading[..., None]], -1).reshape(N, H * substeps, 3)
 
 
