@@ -63,6 +63,18 @@ init_args:
     - class_path: DrivableAreaGuidance
       init_args:
         schedule: {num_guided_steps: 1, inner_iterations: 5}
+    # Not in the paper: curvature guidance on every point (min_speed_mps 0) in small steps of
+    # 0.0002 (1-2 cm here), before the pass below. The planner's poses near a stop jitter by
+    # centimetres (x0 regressed at 49 m per normalised unit); the paper's (faithful) curvature
+    # flag counts the kinks, and the tracker jerks at them. Bending them straight moves a plan
+    # 8 cm (median of the moved plans) and lowers the faithful rate 29.2 -> 11.2 % / 32.2 -> 13.4 %
+    # on the val split (training seeds 0 / 1), physical 0.4 -> 0.0 / 0.6 -> 0.2 %, PDMS +0.4
+    # (docs/planner.md, "Curvature guidance at a stop"). In steps of 0.01 it bends slow plans into
+    # real turns instead (physical 5 %).
+    - class_path: CurvatureGuidance
+      init_args:
+        min_speed_mps: 0.0
+        schedule: {num_guided_steps: 1, step_size: 0.0002, inner_iterations: 200}
     # Not in the paper: the trained plans that break the curvature bound turn tighter than the
     # 6 m radius at 1-3 m/s; this bends them back under it on the last sampler step, with its own
     # small steps of 0.01 (physical rate 8.4 % -> 0.2 %, PDMS -0.4 on the default run without

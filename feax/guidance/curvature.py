@@ -5,8 +5,9 @@ plans that break the bound do so mostly at 1-3 m/s, turning tighter than the Pac
 radius (|kappa| 0.2-0.3 1/m against kappa_geo 0.166); this operator bends those samples back
 under the bound on the last sampler step, with the one curvature estimator of feax
 (`feax.geometry.curvature`) and the planner-side update of every operator
-(`feax.guidance.update.guide`) under a schedule of its own (many small steps). Feasible samples
-get zero cost and zero gradient.
+(`feax.guidance.update.guide`) under a schedule of its own (many small steps). With
+min_speed_mps 0 and smaller steps it also straightens the jitter of plans near a stop, which
+the paper's (faithful) flag counts. Feasible samples get zero cost and zero gradient.
 """
 
 from __future__ import annotations
@@ -41,8 +42,10 @@ class CurvatureGuidance(GuidanceOperator):
             where both are active.
         margin: relative tightening of the bound, in [0, 1).
         min_speed_mps: points slower than this are left alone (m/s). The default 0.5 m/s is the
-            physical rate's threshold: below it the curvature of a creeping plan is millimetre
-            jitter, which no lateral correction of a few centimetres can or should remove.
+            physical rate's threshold. 0 bends the centimetre jitter of a plan near a stop too,
+            which only small steps do without rewriting the stop (planner/feaxdrive_il.yaml runs
+            such a pass, steps of 0.0002, before the physical one; in steps of 0.01 it turns
+            slow plans into real turns).
         kappa_geo: geometric bound, 1/m.
         a_lat_max: lateral-acceleration limit of the bound, m/s^2.
         dt: seconds between planned poses.

@@ -123,3 +123,26 @@ def test_default_schedule_is_the_last_step_and_the_bound_is_the_estimators():
     op = CurvatureGuidance()
     assert [op.schedule.guided_index(i, 5) for i in range(5)] == [None, None, None, None, 1]
     assert op.kappa_geo == KAPPA_GEO
+
+
+def braking_to_a_stop_with_jitter():
+    """(8, 3) poses of a plan braking from 2 m/s to a creep, with +-2 cm of lateral jitter at the slow points."""
+    steps = torch.tensor([1.5, 1.0, 0.6, 0.3, 0.12, 0.06, 0.03, 0.02])
+    lateral = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.02, -0.015, 0.02, -0.01])
+    return torch.stack([steps.cumsum(0), lateral, torch.zeros(8)], -1)
+
+
+def test_small_steps_on_every_point_straighten_the_jitter_at_a_stop_by_centimetres(ctx):
+    # the pass il.yaml runs before the physical one (planner/feaxdrive_il.yaml)
+    plan = braking_to_a_stop_with_jitter()[None]
+    before = curvature_profile(plan.double())
+    assert before.violation.item() and not before.violates(0.5).item()  # only the slow points kink
+    fine = GuidanceSchedule(num_guided_steps=1, step_size=0.0002, inner_iterations=200)
+    out = to_metres(guide(plan / SCALE, [CurvatureGuidance(min_speed_mps=0.0, schedule=fine)], ctx, 1, fine, to_metres))
+    assert not curvature_profile(out.double()).violation.item()
+    assert (out - plan)[..., :2].norm(dim=-1).max() < 0.1  # metres
+    # the physical pass's steps of 0.01 on the same points straighten it by rewriting the stop
+    coarse = GuidanceSchedule(num_guided_steps=1, step_size=0.01, inner_iterations=60)
+    op = CurvatureGuidance(min_speed_mps=0.0, schedule=coarse)
+    rewritten = to_metres(guide(plan / SCALE, [op], ctx, 1, coarse, to_metres))
+    assert (rewritten - plan)[..., :2].norm(dim=-1).max() > 0.5
