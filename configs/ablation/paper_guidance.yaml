@@ -11,6 +11,7 @@ model:
   init_args:
     planner:
       init_args:
+        guidance_schedule: null   # the planner's default GuidanceSchedule(): one step of up to 0.05 on each of the last 3
         guidance:
           - class_path: DrivableAreaGuidance
             init_args:

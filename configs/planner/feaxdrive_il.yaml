@@ -30,7 +30,38 @@ init_args:
         weight: 0.003
         min_speed_mps: 1.0
         max_excess: 1.0
+  # The schedule of the operators without one of their own (the paper's joint update: their
+  # gradients summed before the per-sample normalisation): here collision and comfort guidance,
+  # 5 gradient steps (instead of the paper's 1) on each of the last 3 sampler steps. On each
+  # guided step this shared group runs first, then every operator with its own schedule in list
+  # order (feax.guidance.update.guide_at_step).
+  guidance_schedule: {num_guided_steps: 3, inner_iterations: 5}
   guidance:
+    # Not in the paper: collision guidance against constant-velocity forecasts of the t0 objects
+    # (what PDM-Closed and the forecast selector know; never the logged futures), with the PDM
+    # score's TTC look-aheads (the ego box also moved forward by speed x 0.3 / 0.6 / 0.9 s).
+    # `tracked`: on the states the scorer's LQR tracker reaches from the plan (10 Hz,
+    # differentiated through the tracker), not on the planned poses: a plan clear of a car is
+    # often tracked into it (the tracker lags a hard brake or swerve); `overlap`: only samples
+    # whose tracked box meets an object move. On the default run's test split, seeds 0 / 1:
+    # PDMS 87.47 / 84.21 without collision guidance, 89.78 / 87.66 on the planned poses (session
+    # 6), 91.65 / 90.19 tracked (on its own schedule, after the drivable-area steps); NC 99.1 /
+    # 98.7, TTC 97.4 / 95.8, comfort 92.5 / 89.5 (docs/planner.md, "Tracked collision guidance").
+    # configs/ablation/no_collision_guidance.yaml is the planner without it,
+    # configs/ablation/planned_collision_guidance.yaml session 6's.
+    - class_path: CollisionGuidance
+      init_args:
+        forecast: constant_velocity
+        lookahead_s: [0.3, 0.6, 0.9]
+        tracked: true
+        trigger: overlap
+        schedule: null   # the shared schedule above, jointly with ComfortGuidance
+    # Not in the paper: the scorer's comfort bounds on the same tracked states. The collision
+    # guidance makes plans brake hard (comfort 92.5 %: 58 of its 72 failures a deceleration past
+    # -4.05 m/s^2 at the start); alone after it, comfort guidance undoes the avoidance (val TTC
+    # 97.8 -> 94.8), jointly it eases the braking where a collision allows it (docs/planner.md,
+    # "Comfort guidance").
+    - class_path: ComfortGuidance
     # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults). Not the paper's update:
     # its own schedule of 5 gradient steps (instead of 1) on each of the last 3 sampler steps, so
     # plans 1-2 m off the road come back (DA violations 0.9 -> 0.3 % on the default run's test
@@ -39,38 +70,19 @@ init_args:
     - class_path: DrivableAreaGuidance
       init_args:
         schedule: {num_guided_steps: 3, inner_iterations: 5}
-    # Not in the paper: collision guidance against constant-velocity forecasts of the t0 objects
-    # (what PDM-Closed and the forecast selector know; never the logged futures), with the PDM
-    # score's TTC look-aheads (the ego box also moved forward by speed x 0.3 / 0.6 / 0.9 s), on its
-    # own 5 gradient steps on each of the last 3 sampler steps, after the drivable-area ones.
-    # `tracked`: on the states the scorer's LQR tracker reaches from the plan (10 Hz,
-    # differentiated through the tracker), not on the planned poses: a plan clear of a car is
-    # often tracked into it (the tracker lags a hard brake or swerve); `overlap`: only samples
-    # whose tracked box meets an object move. On the default run's test split, seeds 0 / 1:
-    # PDMS 87.47 / 84.21 without collision guidance, 89.78 / 87.66 on the planned poses (session
-    # 6), 91.65 / 90.19 tracked; NC 99.1 / 98.7, TTC 97.4 / 95.8, comfort 92.5 / 89.5
-    # (docs/planner.md, "Tracked collision guidance"). configs/ablation/no_collision_guidance.yaml
-    # is the planner without it, configs/ablation/planned_collision_guidance.yaml session 6's.
-    - class_path: CollisionGuidance
-      init_args:
-        forecast: constant_velocity
-        lookahead_s: [0.3, 0.6, 0.9]
-        tracked: true
-        trigger: overlap
-        schedule: {num_guided_steps: 3, inner_iterations: 5}
     # a last drivable-area pass on the last sampler step: collision guidance can push a plan off
     # the road (without it DA violations rose from 0.3 to 2.1 %)
     - class_path: DrivableAreaGuidance
       init_args:
         schedule: {num_guided_steps: 1, inner_iterations: 5}
     # Not in the paper: curvature guidance on every point (min_speed_mps 0) in small steps of
-    # 0.0002 (1-2 cm here), before the pass below. The planner's poses near a stop jitter by
-    # centimetres (x0 regressed at 49 m per normalised unit); the paper's (faithful) curvature
-    # flag counts the kinks, and the tracker jerks at them. Bending them straight moves a plan
-    # 8 cm (median of the moved plans) and lowers the faithful rate 29.2 -> 11.2 % / 32.2 -> 13.4 %
-    # on the val split (training seeds 0 / 1), physical 0.4 -> 0.0 / 0.6 -> 0.2 %, PDMS +0.4
-    # (docs/planner.md, "Curvature guidance at a stop"). In steps of 0.01 it bends slow plans into
-    # real turns instead (physical 5 %).
+    # 0.0002 (at most 1 cm each here), before the pass below. The planner's poses near a stop jitter by
+    # centimetres (x0 regressed on a 98 m x-range: 5 cm per 0.001); the paper's (faithful) curvature
+    # flag counts the kinks. Bending them straight moves a plan
+    # 9 cm (median of the moved plans) and lowers the faithful rate 29.5 -> 12.8 % / 32.6 -> 15.0 %
+    # on the test split (training seeds 0 / 1), physical 0.3 -> 0.2 / 0.6 -> 0.3 %, PDMS +0.56 /
+    # +0.42 (chosen on the val split; docs/planner.md, "Curvature guidance at a stop"). In steps
+    # of 0.01 it bends slow plans into real turns instead (physical 5 %).
     - class_path: CurvatureGuidance
       init_args:
         min_speed_mps: 0.0

@@ -88,6 +88,45 @@ def _within(x: Tensor, bounds: tuple[float, float]) -> Tensor:
     return ((x > bounds[0]) & (x < bounds[1])).all(-1)
 
 
+COMFORT_NAMES = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_accel", "yaw_rate")
+COMFORT_BOUNDS = (LON_ACCEL, LAT_ACCEL, JERK_MAG, LON_JERK, YAW_ACCEL, YAW_RATE)  # in COMFORT_NAMES order
+
+
+def comfort_signals(states: Tensor, rounded: bool = True) -> Tensor:
+    """The six filtered signals the v1 comfort checks bound, on simulated rear-axle states.
+
+    Args:
+        states: (..., n, 11) simulated states (StateIndex layout) at t = 0.1 i s (n = 41).
+        rounded: round every filter output to 8 decimals as navsim does (the checks); False
+            keeps the signals differentiable everywhere (guidance).
+
+    Returns:
+        (..., 6, n) in COMFORT_NAMES order: longitudinal / lateral acceleration (m/s^2), jerk
+        magnitude / longitudinal jerk (m/s^3), yaw acceleration (rad/s^2), yaw rate (rad/s).
+    """
+    n = states.shape[-2]
+    mats = {k: torch.as_tensor(v, dtype=states.dtype, device=states.device) for k, v in comfort_matrices(n).items()}
+
+    def filt(name: str, y: Tensor) -> Tensor:  # (..., n) -> (..., n)
+        out = y @ mats[name].T
+        return torch.round(out, decimals=DECIMALS) if rounded else out
+
+    ax = states[..., StateIndex.ACCELERATION_X]
+    ay = states[..., StateIndex.ACCELERATION_Y]
+    # hypot's gradient is NaN at (0, 0); the guard only exists where gradients are wanted
+    magnitude = torch.hypot(ax, ay) if rounded else torch.sqrt(ax * ax + ay * ay + 1e-12)
+    heading = phase_unwrap(states[..., StateIndex.HEADING])
+    signals = [
+        filt("accel", ax),
+        filt("accel", ay),
+        filt("jerk", filt("accel_smooth", magnitude)),
+        filt("jerk", filt("accel_smooth", ax)),
+        filt("yaw_accel", heading),
+        filt("yaw_rate", heading),
+    ]
+    return torch.stack(signals, -2)
+
+
 def comfort_checks(states: Tensor) -> Tensor:
     """The six v1 comfort checks on simulated rear-axle states.
 
@@ -98,21 +137,6 @@ def comfort_checks(states: Tensor) -> Tensor:
         (..., 6) bool: lon. accel, lat. accel, jerk magnitude, lon. jerk, yaw accel, yaw rate
         within their strict bounds at every sample.
     """
-    n = states.shape[-2]
-    mats = {k: torch.as_tensor(v, dtype=states.dtype, device=states.device) for k, v in comfort_matrices(n).items()}
-
-    def filt(name: str, y: Tensor) -> Tensor:  # (..., n) -> (..., n), rounded like navsim
-        return torch.round(y @ mats[name].T, decimals=DECIMALS)
-
-    ax = states[..., StateIndex.ACCELERATION_X]
-    ay = states[..., StateIndex.ACCELERATION_Y]
-    heading = phase_unwrap(states[..., StateIndex.HEADING])
-    checks = [
-        _within(filt("accel", ax), LON_ACCEL),
-        _within(filt("accel", ay), LAT_ACCEL),
-        _within(filt("jerk", filt("accel_smooth", torch.hypot(ax, ay))), JERK_MAG),
-        _within(filt("jerk", filt("accel_smooth", ax)), LON_JERK),
-        _within(filt("yaw_accel", heading), YAW_ACCEL),
-        _within(filt("yaw_rate", heading), YAW_RATE),
-    ]
+    signals = comfort_signals(states)
+    checks = [_within(signals[..., k, :], bounds) for k, bounds in enumerate(COMFORT_BOUNDS)]
     return torch.stack(checks, -1)

@@ -41,8 +41,8 @@ def test_logger_configs(dataset, tmp_path, logger, monkeypatch):
 
 
 def test_ablation_rows_differ_only_where_the_row_differs(capsys):
-    """Resolved configs: each row changes only parameterisation / regularisers / guidance / eval_guidance / encoders /
-    augmentation / learning rate / logger name."""
+    """Resolved configs: each row changes only parameterisation / regularisers / guidance (and its shared schedule) /
+    eval_guidance / encoders / augmentation / learning rate / logger name."""
 
     def resolved(*configs):
         args = ["fit"] + [a for c in configs for a in ("--config", str(CONFIGS / c))] + ["--print_config"]
@@ -65,7 +65,7 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         "x0.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature.yaml": {pl + "guidance", "model.init_args.eval_guidance"},
         "x0_curvature_paper.yaml": {pl + "regularisers", pl + "guidance", "model.init_args.eval_guidance"},
-        "paper_guidance.yaml": {pl + "guidance"},
+        "paper_guidance.yaml": {pl + "guidance", pl + "guidance_schedule"},
         "no_collision_guidance.yaml": {pl + "guidance"},
         "planned_collision_guidance.yaml": {pl + "guidance"},
         "encoder_vector.yaml": {pl + "encoders"},
@@ -80,6 +80,8 @@ def test_ablation_rows_differ_only_where_the_row_differs(capsys):
         changed = {k for k in changed if not k.startswith("trainer.logger")}  # each row logs under its own name
         # the augmentation block counts as one key (its fields, or null)
         changed = {"data.init_args.augment" if k.startswith("data.init_args.augment") else k for k in changed}
+        # so does the planner's shared guidance schedule
+        changed = {pl + "guidance_schedule" if k.startswith(pl + "guidance_schedule") else k for k in changed}
         assert changed == keys, (row, changed ^ keys)
 
 
