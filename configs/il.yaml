@@ -2,9 +2,9 @@
 # empty data cache on 2 quiet cores, generation included; README "Set up"): trajectory-centric x0
 # prediction + adaptive curvature regularisation (weight 0.003, masked below 1 m/s and capped;
 # see planner/feaxdrive_il.yaml) and scene augmentation (below) in training; at evaluation
-# drivable-area guidance on the last 3 of 5 DDIM steps, and feax's collision guidance (against
-# constant-velocity forecasts, with TTC look-aheads, on the states the scorer's tracker reaches
-# from the plan) and curvature guidance, neither in the paper.
+# drivable-area guidance on the last 3 of 5 DDIM steps, and feax's collision and comfort guidance
+# (jointly, against constant-velocity forecasts, with TTC look-aheads, on the states the scorer's
+# tracker reaches from the plan) and curvature guidance (also at a stop), none in the paper.
 #   feax fit  --config configs/il.yaml
 #   feax test --config configs/il.yaml --ckpt_path runs/il/version_0/checkpoints/last.ckpt
 # Ablation rows: add --config configs/ablation/<row>.yaml (they override only what differs);

@@ -3,8 +3,8 @@
 Not in the paper. The PDM score checks comfort on the simulated states (pdms.md section 9):
 six Savitzky-Golay filtered signals (longitudinal / lateral acceleration, jerk magnitude,
 longitudinal jerk, yaw acceleration, yaw rate) within fixed bounds. A plan that collision
-guidance makes brake hard is tracked into a deceleration past -4.05 m/s^2 at the start of the
-horizon. This operator takes the hinge-squared excess of those signals over tightened bounds,
+guidance makes brake hard is tracked into a deceleration past -4.05 m/s^2, mostly in the first
+second. This operator takes the hinge-squared excess of those signals over tightened bounds,
 through the scorer's own filters (`feax.scoring.comfort.comfort_signals`) and its
 differentiable tracker (`feax.scoring.simulator.track_plans`).
 """
