@@ -135,6 +135,23 @@ def interpolate_poses(x0: Tensor, substeps: int) -> Tensor:
     return torch.cat([xy, heading[..., None]], -1).reshape(N, H * substeps, 3)
 
 
+def tracked_states(x0: Tensor, batch: SceneBatch, scene_index: Tensor) -> Tensor:
+    """The simulated states the PDM score reaches from the plans, differentiably.
+
+    Args:
+        x0: (N, H, 3) poses at 0.5 s spacing (the simulator's planned knots), metres / radians.
+        batch, scene_index: the scenes (their t0 velocity and acceleration) and (N,) the row of
+            each plan.
+
+    Returns:
+        (N, 41, 11) states (`StateIndex` layout) at t = 0 .. 4.0 s, 0.1 s apart.
+    """
+    idx = scene_index.to(batch.ego_velocity.device)
+    velocity = batch.ego_velocity.index_select(0, idx).to(x0.device, x0.dtype)
+    acceleration = batch.ego_acceleration.index_select(0, idx).to(x0.device, x0.dtype)
+    return track_plans(x0, velocity, acceleration)
+
+
 def tracked_poses(x0: Tensor, batch: SceneBatch, scene_index: Tensor) -> tuple[Tensor, Tensor]:
     """The states the PDM score's simulator reaches when it tracks the plan, differentiably.
 
@@ -150,10 +167,7 @@ def tracked_poses(x0: Tensor, batch: SceneBatch, scene_index: Tensor) -> tuple[T
     Returns:
         (N, 40, 3) rear-axle poses at t = 0.1 .. 4.0 s and (N, 40) speed, m/s.
     """
-    idx = scene_index.to(batch.ego_velocity.device)
-    velocity = batch.ego_velocity.index_select(0, idx).to(x0.device, x0.dtype)
-    acceleration = batch.ego_acceleration.index_select(0, idx).to(x0.device, x0.dtype)
-    states = track_plans(x0, velocity, acceleration)[:, 1:]
+    states = tracked_states(x0, batch, scene_index)[:, 1:]
     return states[..., :3], states[..., StateIndex.VELOCITY_X].abs()  # |v|: v_y is 0 in the model
 
 

@@ -6,7 +6,7 @@ longitudinal jerk, yaw acceleration, yaw rate) within fixed bounds. A plan that 
 guidance makes brake hard is tracked into a deceleration past -4.05 m/s^2, mostly in the first
 second. This operator takes the hinge-squared excess of those signals over tightened bounds,
 through the scorer's own filters (`feax.scoring.comfort.comfort_signals`) and its
-differentiable tracker (`feax.scoring.simulator.track_plans`).
+differentiable tracker (`feax.guidance.collision.tracked_states`).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import torch
 from torch import Tensor
 
 from feax.guidance.base import GUIDANCE, GuidanceContext, GuidanceOperator
+from feax.guidance.collision import tracked_states
 from feax.guidance.update import GuidanceSchedule
 from feax.scoring.comfort import COMFORT_BOUNDS, comfort_signals
-from feax.scoring.simulator import track_plans
 
 
 @GUIDANCE.register
@@ -50,10 +50,8 @@ class ComfortGuidance(GuidanceOperator):
         Returns:
             (N,) cost, dimensionless.
         """
-        idx = context.scene_index.to(context.batch.ego_velocity.device)
-        velocity = context.batch.ego_velocity.index_select(0, idx).to(x0.device, x0.dtype)
-        acceleration = context.batch.ego_acceleration.index_select(0, idx).to(x0.device, x0.dtype)
-        signals = comfort_signals(track_plans(x0, velocity, acceleration), rounded=False)  # (N, 6, 41)
+        states = tracked_states(x0, context.batch, context.scene_index)
+        signals = comfort_signals(states, rounded=False)  # (N, 6, 41)
         bounds = torch.tensor(COMFORT_BOUNDS, dtype=signals.dtype, device=signals.device)  # (6, 2)
         lo, hi = (1.0 - self.margin) * bounds[:, :1], (1.0 - self.margin) * bounds[:, 1:]
         excess = torch.relu(signals - hi) + torch.relu(lo - signals)
