@@ -57,10 +57,10 @@ init_args:
         trigger: overlap
         schedule: null   # the shared schedule above, jointly with ComfortGuidance
     # Not in the paper: the scorer's comfort bounds on the same tracked states. The collision
-    # guidance makes plans brake hard (comfort 92.5 %: 58 of its 72 failures a deceleration past
-    # -4.05 m/s^2 at the start); alone after it, comfort guidance undoes the avoidance (val TTC
-    # 97.8 -> 94.8), jointly it eases the braking where a collision allows it (docs/planner.md,
-    # "Comfort guidance").
+    # guidance makes plans brake hard (test comfort 92.8 %, seed 0: 58 of the 72 failures a
+    # tracked deceleration past -4.05 m/s^2); alone after it, comfort guidance undoes the
+    # avoidance (val TTC 97.8 -> 94.8 %), jointly it keeps it: test comfort 96.6 / 96.7 %, PDMS
+    # 92.37 / 91.51 (seeds 0 / 1; docs/planner.md, "Comfort guidance").
     - class_path: ComfortGuidance
     # margin 0.3 m, temperature 0.2 m, near-boundary trigger (its defaults). Not the paper's update:
     # its own schedule of 5 gradient steps (instead of 1) on each of the last 3 sampler steps, so
@@ -76,11 +76,11 @@ init_args:
       init_args:
         schedule: {num_guided_steps: 1, inner_iterations: 5}
     # Not in the paper: curvature guidance on every point (min_speed_mps 0) in small steps of
-    # 0.0002 (at most 1 cm each here), before the pass below. The planner's poses near a stop jitter by
-    # centimetres (x0 regressed on a 98 m x-range: 5 cm per 0.001); the paper's (faithful) curvature
-    # flag counts the kinks. Bending them straight moves a plan
-    # 9 cm (median of the moved plans) and lowers the faithful rate 29.5 -> 12.8 % / 32.6 -> 15.0 %
-    # on the test split (training seeds 0 / 1), physical 0.3 -> 0.2 / 0.6 -> 0.3 %, PDMS +0.56 /
+    # 0.0002 (at most 1 cm each here), before the pass below. The planner's poses near a stop
+    # jitter by centimetres (x0 regressed on a 98 m x-range: 5 cm per 0.001); the paper's
+    # (faithful) curvature flag counts the kinks. Bending them straight moves a plan 9 cm
+    # (median of the moved plans) and lowers the faithful rate 29.5 -> 12.8 % / 32.6 -> 15.0 % on
+    # the test split (training seeds 0 / 1), physical 0.3 -> 0.2 / 0.6 -> 0.3 %, PDMS +0.56 /
     # +0.42 (chosen on the val split; docs/planner.md, "Curvature guidance at a stop"). In steps
     # of 0.01 it bends slow plans into real turns instead (physical 5 %).
     - class_path: CurvatureGuidance
